@@ -1,0 +1,84 @@
+"""Force laws, one per channel (physics.md section 2), as small pure functions.
+
+Sign convention: a positive force pushes the sphere away from the plate; `s` is the gap
+(s < 0: overlap xi = -s) and `v = ds/dt`. The dissipated power of a force F is -F v.
+Each law is smooth where its phase uses it; the phase integrator evaluates it slightly past
+the event that ends the phase, so arguments are guarded (`max(s, 0)`, `safe_power`) and the
+guards also keep gradients finite at the boundary.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+Scalar = Float[Array, "*batch"]
+
+
+def safe_power(x: ArrayLike, p: float) -> Scalar:
+    """x**p for x >= 0, 0 at x = 0, with a finite (zero) gradient at 0."""
+    positive = x > 0
+    return jnp.where(positive, jnp.where(positive, x, 1.0) ** p, 0.0)
+
+
+def hertz_force(xi: ArrayLike, k: ArrayLike) -> Scalar:
+    """Elastic Hertz force k xi^(3/2) at overlap xi >= 0."""
+    return k * safe_power(xi, 1.5)
+
+
+def hertz_energy(xi: ArrayLike, k: ArrayLike) -> Scalar:
+    """Elastic energy stored at overlap xi, 2/5 k xi^(5/2)."""
+    return 0.4 * k * safe_power(xi, 2.5)
+
+
+def contact_damping_force(xi: ArrayLike, xi_dot: ArrayLike, c_damp: ArrayLike) -> Scalar:
+    """Dashpot force c xi^(1/4) dxi/dt, c = alpha sqrt(ms k) (Tsuji's law)."""
+    return c_damp * safe_power(xi, 0.25) * xi_dot
+
+
+def willett_denominator(s: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Scalar:
+    """1 + 1.05 S + 2.5 S^2 with S = (s / Rb) / sqrt(Vw), evaluated at max(s, 0)."""
+    S = jnp.maximum(s, 0.0) / (Rb * jnp.sqrt(Vw))
+    return 1.0 + 1.05 * S + 2.5 * S**2
+
+
+def capillary_force(s: ArrayLike, F0: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Scalar:
+    """Willett's quasi-static bridge force -F0 / (1 + 1.05 S + 2.5 S^2); -F0 in contact."""
+    return -F0 / willett_denominator(s, Rb, Vw)
+
+
+def lubrication_force(
+    s: ArrayLike, v: ArrayLike, eta: ArrayLike, Rs: ArrayLike, delta: ArrayLike
+) -> Scalar:
+    """Reynolds lubrication -6 pi eta Rs^2 v / (s + delta), evaluated at max(s, 0)."""
+    return -6.0 * jnp.pi * eta * Rs**2 * v / (jnp.maximum(s, 0.0) + delta)
+
+
+def stokes_drag(v: ArrayLike, eta_air: ArrayLike, R: ArrayLike) -> Scalar:
+    """Stokes drag -6 pi eta_air R v."""
+    return -6.0 * jnp.pi * eta_air * R * v
+
+
+def schiller_naumann_factor(
+    v: ArrayLike, eta_air: ArrayLike, R: ArrayLike, rho_air: ArrayLike
+) -> Scalar:
+    """Drag correction 1 + 0.15 Re^0.687, Re = rho_air |v| 2R / eta_air (1 without air)."""
+    has_air = eta_air > 0
+    Re = rho_air * jnp.abs(v) * 2.0 * R / jnp.where(has_air, eta_air, 1.0)
+    return jnp.where(has_air, 1.0 + 0.15 * safe_power(Re, 0.687), 1.0)
+
+
+def air_drag(
+    v: ArrayLike,
+    eta_air: ArrayLike,
+    R: ArrayLike,
+    rho_air: ArrayLike,
+    law: str = "stokes",
+) -> Scalar:
+    """Air drag on the sphere: Stokes, or Stokes times the Schiller-Naumann factor."""
+    force = stokes_drag(v, eta_air, R)
+    if law == "schiller-naumann":
+        force = force * schiller_naumann_factor(v, eta_air, R, rho_air)
+    elif law != "stokes":
+        raise ValueError(f"unknown drag law {law!r}")
+    return force

@@ -1,0 +1,301 @@
+"""One wet impact, phase by phase (physics.md section 3), with its energy ledger.
+
+approach (film, no bridge) -> contact (Hertz + dashpot, bridge pull F0) -> coast (after the
+clamp releases, still in overlap) -> withdrawal (Willett bridge + lubrication) -> rupture.
+Each phase may end in capture (`stuck`); later phases are then skipped before their first
+step, so a captured batch member costs no more than a bouncing one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from . import forces
+from .autodiff import jacobian_jvp
+from .params import Params, check_traced
+from .phases import (
+    APPROACH,
+    COAST,
+    CONTACT_CLAMPED,
+    CONTACT_UNCLAMPED,
+    WITHDRAWAL,
+    Coefficients,
+    PhaseEnd,
+    run_phase,
+)
+
+V_FLOOR = 1e-6  # capture speed, relative to v_in (physics.md section 3)
+CHANNELS = ("dry", "cap", "visc", "air")
+
+
+class ImpactResult(eqx.Module):
+    """The outcome of one impact, with every joule booked to its channel.
+
+    **Fields:**
+
+    - `v_in`, `v_out`: speed where liquid is first felt (downwards) and at rupture
+      (upwards; 0 when stuck) [m/s].
+    - `E_in`, `E_out`: mechanical energy at the start and at rupture or capture [J].
+    - `loss_dry`, `loss_cap`, `loss_visc`, `loss_air`: work dissipated by the contact
+      dashpot (including elastic energy left at clamp release), against the bridge, by
+      lubrication, and by air [J].
+    - `t_contact`: first touch to the end of solid contact (or to capture on the plate) [s].
+    - `t_end`: start of the approach to rupture or capture [s].
+    - `s_end`: gap at rupture (s_c; 0 when dry) or where the grain was caught [m].
+    - `stuck`: captured (by the film, on the plate or by the bridge).
+    - `num_steps`: solver steps taken, all phases together.
+    """
+
+    v_in: Float[Array, "*batch"]
+    v_out: Float[Array, "*batch"]
+    E_in: Float[Array, "*batch"]
+    E_out: Float[Array, "*batch"]
+    loss_dry: Float[Array, "*batch"]
+    loss_cap: Float[Array, "*batch"]
+    loss_visc: Float[Array, "*batch"]
+    loss_air: Float[Array, "*batch"]
+    t_contact: Float[Array, "*batch"]
+    t_end: Float[Array, "*batch"]
+    s_end: Float[Array, "*batch"]
+    stuck: Bool[Array, "*batch"]
+    num_steps: Int[Array, "*batch"]
+
+    @property
+    def loss_total(self) -> Float[Array, "*batch"]:
+        return self.loss_dry + self.loss_cap + self.loss_visc + self.loss_air
+
+    @property
+    def ledger_residual(self) -> Float[Array, "*batch"]:
+        """(E_in - E_out - sum of losses) / E_in: zero up to solver tolerance."""
+        return (self.E_in - self.E_out - self.loss_total) / self.E_in
+
+    @property
+    def eps_eff(self) -> Float[Array, "*batch"]:
+        """Effective restitution v_out / v_in."""
+        return self.v_out / self.v_in
+
+    def losses(self) -> dict[str, Float[Array, "*batch"]]:
+        return {name: getattr(self, f"loss_{name}") for name in CHANNELS}
+
+
+def _masked(end: PhaseEnd, active):
+    """A phase's losses, duration and step count where it ran, zero where it was skipped."""
+    return (
+        jnp.where(active, end.losses, 0.0),
+        jnp.where(active, end.duration, 0.0),
+        jnp.where(active, end.num_steps, 0),
+    )
+
+
+def _impact_floats(params: Params, v_in, rtol, atol, max_steps) -> dict:
+    """The impact as a dict of float scalars (the differentiable core)."""
+    coef = Coefficients.from_params(params)
+    v_floor = V_FLOOR * v_in
+    bridge = params.Vt > 0
+    opts = dict(rtol=rtol, atol=atol, max_steps=max_steps)
+    false = jnp.zeros((), bool)
+
+    # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).
+    has_film = params.h_film > 0
+    film = jnp.where(has_film, params.h_film, params.R)
+    approach = run_phase(
+        APPROACH, film, -v_in, coef, film, v_in, v_floor, ~has_film, **opts
+    )
+    caught_in_film = has_film & approach.fired[1]
+    v_touch = jnp.where(has_film & ~caught_in_film, approach.v, -v_in)
+
+    # 2. Solid contact, in units of the Hertz overlap scale X = (ms v^2 / k)^(2/5).
+    speed_touch = jnp.abs(v_touch)
+    overlap_unit = (coef.ms * speed_touch**2 / coef.k) ** 0.4
+    contact_phase = CONTACT_CLAMPED if params.clamp else CONTACT_UNCLAMPED
+    in_contact = ~caught_in_film
+    contact = run_phase(
+        contact_phase,
+        jnp.zeros_like(v_in),
+        v_touch,
+        coef,
+        overlap_unit,
+        speed_touch,
+        v_floor,
+        caught_in_film,
+        **opts,
+    )
+    caught_on_plate = in_contact & contact.fired[1]
+    xi_end = jnp.maximum(-contact.s, 0.0)
+    stored = forces.hertz_energy(xi_end, coef.k)
+
+    # 3. Coast out of the overlap once the clamp has let go (clamped law only). The elastic
+    #    energy still stored at release cannot push the grain any more: it is dissipated.
+    released = in_contact & ~caught_on_plate
+    if params.clamp:
+        in_coast = released & (xi_end > 0)
+        coast = run_phase(
+            COAST,
+            jnp.minimum(contact.s, 0.0),
+            contact.v,
+            coef,
+            jnp.where(xi_end > 0, xi_end, overlap_unit),
+            jnp.where(contact.v > 0, contact.v, speed_touch),
+            v_floor,
+            ~in_coast,
+            **opts,
+        )
+        caught_in_coast = in_coast & coast.fired[1]
+        release_loss = jnp.where(released, stored, 0.0)
+        s_left, v_left = (
+            jnp.where(in_coast, coast.s, contact.s),
+            jnp.where(in_coast, coast.v, contact.v),
+        )
+    else:
+        in_coast, caught_in_coast, release_loss = false, false, 0.0
+        coast = None
+        s_left, v_left = contact.s, contact.v
+
+    # 4. Withdrawal through the bridge to rupture (dry contacts end on leaving contact).
+    left_contact = released & ~caught_in_coast
+    in_withdrawal = left_contact & bridge
+    slow_exit = in_withdrawal & (v_left <= v_floor)  # nothing left to climb with
+    in_withdrawal = in_withdrawal & ~slow_exit
+    withdrawal = run_phase(
+        WITHDRAWAL,
+        jnp.zeros_like(v_in),
+        jnp.where(in_withdrawal, v_left, v_in),
+        coef,
+        jnp.where(bridge, coef.s_c, params.R),
+        v_in,
+        v_floor,
+        ~in_withdrawal,
+        **opts,
+    )
+    caught_by_bridge = (in_withdrawal & withdrawal.fired[1]) | slow_exit
+
+    # --- ledger ------------------------------------------------------------------------
+    stuck = caught_in_film | caught_on_plate | caught_in_coast | caught_by_bridge
+    phases = [(approach, has_film), (contact, in_contact), (withdrawal, in_withdrawal)]
+    if coast is not None:
+        phases.append((coast, in_coast))
+    losses, time, steps = (sum(x) for x in zip(*(_masked(p, a) for p, a in phases)))
+    losses = losses.at[0].add(release_loss)
+
+    s_end = jnp.select(
+        [caught_in_film, caught_on_plate, caught_in_coast | slow_exit, in_withdrawal],
+        [approach.s, contact.s, s_left, withdrawal.s],
+        default=s_left,
+    )
+    v_end = jnp.select(
+        [caught_in_film, caught_on_plate, caught_in_coast | slow_exit, in_withdrawal],
+        [approach.v, contact.v, v_left, withdrawal.v],
+        default=v_left,
+    )
+    # Leaving contact: the gap is 0 (or the event surface to solver accuracy).
+    s_end = jnp.where(~stuck & ~bridge, 0.0, s_end)
+    s_end = jnp.where(~stuck & bridge, coef.s_c, s_end)
+    elastic_out = jnp.where(caught_on_plate, stored, 0.0)
+    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * jnp.where(has_film, params.h_film, 0.0)
+    E_out = 0.5 * coef.ms * v_end**2 + coef.weight * s_end + elastic_out
+
+    t_contact = jnp.where(in_contact, contact.duration, 0.0)
+    if coast is not None:
+        t_contact = t_contact + jnp.where(in_coast, coast.duration, 0.0)
+
+    # Every phase that ran must have ended on an event, not on a step or time budget.
+    ran_ok = jnp.stack(
+        [(~active) | p.ok for p, active in phases],
+    )
+    out = dict(
+        v_out=jnp.where(stuck, 0.0, v_end),
+        E_in=E_in,
+        E_out=E_out,
+        loss_dry=losses[0],
+        loss_cap=losses[1],
+        loss_visc=losses[2],
+        loss_air=losses[3],
+        t_contact=t_contact,
+        t_end=time,
+        s_end=s_end,
+        stuck=stuck.astype(jnp.float64),
+        num_steps=steps.astype(jnp.float64),
+    )
+    out["v_out"] = eqx.error_if(
+        out["v_out"],
+        ~jnp.all(ran_ok),
+        "impact: a phase did not end on an event within max_steps (raise max_steps, or "
+        "check for a grain that never reaches the plate or the rupture distance)",
+    )
+    finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
+    out["v_out"] = eqx.error_if(
+        out["v_out"], ~finite, "impact: non-finite result (please report this parameter set)"
+    )
+    return out
+
+
+@eqx.filter_jit
+def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int):
+    v_in = check_traced(params, v_in)
+    v_in = eqx.error_if(
+        v_in, ~(jnp.isfinite(v_in) & (v_in > 0)), "impact: v_in must be finite and > 0"
+    )
+    dynamic, static = eqx.partition(params, eqx.is_array)
+
+    def floats(x):
+        dynamic, v = x
+        return _impact_floats(eqx.combine(dynamic, static), v, rtol, atol, max_steps)
+
+    out = jacobian_jvp(floats)((dynamic, v_in))
+    return ImpactResult(
+        v_in=v_in,
+        stuck=out.pop("stuck") > 0.5,
+        num_steps=jnp.round(out.pop("num_steps")).astype(jnp.int32),
+        **out,
+    )
+
+
+def impact(
+    params: Params,
+    v_in: ArrayLike,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_steps: int = 4096,
+) -> ImpactResult:
+    """Simulate one impact of speed `v_in` onto the wetted plate (or a second grain).
+
+    The impact starts where liquid is first felt (s = h_film, or s = 0 without a film)
+    moving down at `v_in`, and ends at bridge rupture (s = s_c) or in capture.
+    jit-able, vmap-able over `params` and `v_in`, and differentiable (forward and reverse
+    mode) with respect to every float field of `params` and `v_in`.
+
+    **Arguments:**
+
+    - `params`: a `Params`.
+    - `v_in`: impact speed [m/s], > 0 (downwards).
+    - `rtol`, `atol`: solver tolerances on the scaled state (lengths in units of the phase's
+      natural length, speeds of v_in); the defaults give ~1e-9 relative accuracy.
+    - `max_steps`: step budget per phase.
+
+    **Returns:**
+
+    An `ImpactResult`.
+    """
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
+    if not isinstance(v_in, jax.core.Tracer):
+        arr = np.asarray(v_in, dtype=float)
+        if arr.ndim:
+            raise ValueError("v_in must be a scalar; use jax.vmap(impact, ...) for a batch")
+        if not np.all(np.isfinite(arr) & (arr > 0)):
+            raise ValueError(
+                f"v_in = {arr!r} m/s: the impact speed must be finite and > 0 (downwards)"
+            )
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if not (isinstance(value, int | float) and 0 < value < 1 and math.isfinite(value)):
+            raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
+    if not (isinstance(max_steps, int) and max_steps > 0):
+        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    return _impact_jit(params, jnp.asarray(v_in, jnp.float64), rtol, atol, max_steps)

@@ -1,0 +1,241 @@
+"""The parameters of one wet impact (physics.md section 1), and what follows from them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .restitution import alpha_from_eps
+
+GEOMETRIES = ("sphere-plate", "sphere-sphere")
+DRAG_LAWS = ("stokes", "schiller-naumann")
+BRIDGE_MODELS = ("static",)
+
+
+def _as_float(x) -> Float[Array, "..."]:
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
+def _field(default: float):
+    return eqx.field(default=default, converter=_as_float)
+
+
+# Allowed range of every float field: (lower, lower_inclusive, upper, upper_inclusive, unit).
+# `None` means unbounded on that side; NaN and infinities are always rejected.
+FIELD_RANGES: dict[str, tuple[float | None, bool, float | None, bool, str]] = {
+    "R": (0.0, False, None, False, "m"),
+    "rho": (0.0, False, None, False, "kg/m^3"),
+    "g": (0.0, True, None, False, "m/s^2"),
+    "E_star": (0.0, False, None, False, "Pa"),
+    "eps": (0.0, False, 1.0, True, ""),
+    "gamma": (0.0, True, None, False, "N/m"),
+    "theta": (0.0, True, math.pi / 2, False, "rad"),
+    "Vt": (0.0, True, None, False, "(V / R^3)"),
+    "eta": (0.0, True, None, False, "Pa s"),
+    "delta": (0.0, False, None, False, "m"),
+    "h_film": (0.0, True, None, False, "m"),
+    "eta_air": (0.0, True, None, False, "Pa s"),
+    "rho_air": (0.0, True, None, False, "kg/m^3"),
+}
+
+
+def describe_range(name: str) -> str:
+    """The allowed range of field `name` as interval text, e.g. `(0, 1]`."""
+    lo, lo_inc, hi, hi_inc, _ = FIELD_RANGES[name]
+    left = ("[" if lo_inc else "(") + ("-inf" if lo is None else f"{lo:g}")
+    right = ("inf" if hi is None else f"{hi:g}") + ("]" if hi_inc else ")")
+    return f"{left}, {right}"
+
+
+def in_range(name: str, value):
+    """Elementwise: does `value` lie in the allowed range of field `name` (and is finite)?
+
+    Works on concrete numpy values and on traced JAX arrays alike.
+    """
+    lo, lo_inc, hi, hi_inc, _ = FIELD_RANGES[name]
+    xp = np if isinstance(value, np.ndarray | float | int) else jnp
+    ok = xp.isfinite(value)
+    if lo is not None:
+        ok = ok & ((value >= lo) if lo_inc else (value > lo))
+    if hi is not None:
+        ok = ok & ((value <= hi) if hi_inc else (value < hi))
+    return ok
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+class Params(eqx.Module):
+    """Parameters of a sphere hitting a wetted plate (or a second sphere), in SI units.
+
+    Defaults are the paper's experiment: a 1 mm glass bead on wet glass, in air.
+    Every float field is stored as a float64 array, so changing a value never recompiles;
+    fields may also be arrays of one shape (a batch) to be `vmap`-ed over.
+
+    **Arguments:**
+
+    - `R`: sphere radius [m].
+    - `rho`: sphere density [kg/m^3].
+    - `g`: gravity [m/s^2] (dropped in the sphere-sphere centre-of-mass frame).
+    - `E_star`: effective contact modulus [Pa], 1/E* = sum of (1 - nu^2)/E.
+    - `eps`: dry restitution coefficient, in (0, 1].
+    - `gamma`: liquid surface tension [N/m].
+    - `theta`: contact angle [rad], in [0, pi/2).
+    - `Vt`: bridge volume V / R^3 (0: a dry contact, no bridge).
+    - `eta`: liquid viscosity [Pa s].
+    - `delta`: roughness cutoff of the lubrication force [m].
+    - `h_film`: film thickness felt on approach [m] (0: none, as in the paper).
+    - `eta_air`, `rho_air`: air viscosity [Pa s] and density [kg/m^3].
+    - `geometry`: `"sphere-plate"` (the experiment) or `"sphere-sphere"` (two equal grains).
+    - `clamp`: clamp the contact force at >= 0 (a contact can push, never pull).
+    - `drag`: `"stokes"` or `"schiller-naumann"` air drag.
+    - `bridge`: `"static"` (quasi-static Willett bridge).
+    """
+
+    R: Float[Array, "*batch"] = _field(1e-3)
+    rho: Float[Array, "*batch"] = _field(2500.0)
+    g: Float[Array, "*batch"] = _field(9.81)
+    E_star: Float[Array, "*batch"] = _field(36.8e9)
+    eps: Float[Array, "*batch"] = _field(0.82)
+    gamma: Float[Array, "*batch"] = _field(0.072)
+    theta: Float[Array, "*batch"] = _field(0.0)
+    Vt: Float[Array, "*batch"] = _field(0.25)
+    eta: Float[Array, "*batch"] = _field(1.0e-3)
+    delta: Float[Array, "*batch"] = _field(1e-6)
+    h_film: Float[Array, "*batch"] = _field(0.0)
+    eta_air: Float[Array, "*batch"] = _field(1.8e-5)
+    rho_air: Float[Array, "*batch"] = _field(1.2)
+    geometry: Literal["sphere-plate", "sphere-sphere"] = eqx.field(
+        default="sphere-plate", static=True
+    )
+    clamp: bool = eqx.field(default=True, static=True)
+    drag: Literal["stokes", "schiller-naumann"] = eqx.field(default="stokes", static=True)
+    bridge: Literal["static"] = eqx.field(default="static", static=True)
+
+    def __check_init__(self):
+        for name, allowed in (
+            ("geometry", GEOMETRIES),
+            ("drag", DRAG_LAWS),
+            ("bridge", BRIDGE_MODELS),
+        ):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"Params.{name} must be one of {allowed}, got {value!r}")
+        if not isinstance(self.clamp, bool):
+            raise ValueError(f"Params.clamp must be True or False, got {self.clamp!r}")
+        for name in FIELD_RANGES:
+            value = getattr(self, name)
+            if not _is_concrete(value):
+                continue  # traced: checked at run time by `impact` (see `check_traced`)
+            arr = np.asarray(value)
+            ok = in_range(name, arr)
+            if not np.all(ok):
+                bad = arr[~ok] if arr.ndim else arr
+                unit = FIELD_RANGES[name][4]
+                raise ValueError(
+                    f"Params.{name} = {np.ravel(bad)[0]!r} {unit} is outside its allowed "
+                    f"range {describe_range(name)}"
+                )
+
+    def replace(self, **changes) -> Params:
+        """A copy with some fields changed (validated like a new `Params`)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"Params has no field(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    def float_fields(self) -> dict[str, Float[Array, "*batch"]]:
+        """The float fields by name, in declaration order."""
+        return {name: getattr(self, name) for name in FIELD_RANGES}
+
+    # --- derived quantities (physics.md section 1-2) -----------------------------------
+
+    @property
+    def two_spheres(self) -> bool:
+        return self.geometry == "sphere-sphere"
+
+    @property
+    def m(self) -> Float[Array, "*batch"]:
+        """Sphere mass 4/3 pi R^3 rho [kg]."""
+        return 4.0 / 3.0 * jnp.pi * self.R**3 * self.rho
+
+    @property
+    def Rs(self) -> Float[Array, "*batch"]:
+        """Reduced radius: R on a plate, R/2 for two equal spheres [m]."""
+        return self.R / 2 if self.two_spheres else self.R
+
+    @property
+    def ms(self) -> Float[Array, "*batch"]:
+        """Reduced mass: m on a plate, m/2 for two equal spheres [kg]."""
+        return self.m / 2 if self.two_spheres else self.m
+
+    @property
+    def Rb(self) -> Float[Array, "*batch"]:
+        """Willett's sphere radius by the Derjaguin approximation, 2 Rs [m]."""
+        return 2.0 * self.Rs
+
+    @property
+    def Vw(self) -> Float[Array, "*batch"]:
+        """Willett's dimensionless bridge volume V / Rb^3."""
+        return self.Vt * self.R**3 / self.Rb**3
+
+    @property
+    def F0(self) -> Float[Array, "*batch"]:
+        """Capillary force at contact, 2 pi Rb gamma cos(theta) [N]."""
+        return 2.0 * jnp.pi * self.Rb * self.gamma * jnp.cos(self.theta)
+
+    @property
+    def s_c(self) -> Float[Array, "*batch"]:
+        """Rupture distance Rb (1 + theta/2) (Vw^(1/3) + 0.1 Vw^(2/3)) [m]; 0 when dry."""
+        cbrt = jnp.cbrt(self.Vw)
+        return self.Rb * (1.0 + self.theta / 2) * (cbrt + 0.1 * cbrt**2)
+
+    @property
+    def k(self) -> Float[Array, "*batch"]:
+        """Hertz stiffness 4/3 E_star sqrt(Rs) [N/m^(3/2)]."""
+        return 4.0 / 3.0 * self.E_star * jnp.sqrt(self.Rs)
+
+    @property
+    def alpha(self) -> Float[Array, "*batch"]:
+        """Damping constant that gives restitution `eps` for this contact law."""
+        return alpha_from_eps(self.eps, clamp=self.clamp)
+
+    @property
+    def g_eff(self) -> Float[Array, "*batch"]:
+        """Gravity acting on the gap: g on a plate, 0 in the two-sphere frame."""
+        return jnp.zeros_like(self.g) if self.two_spheres else self.g
+
+    @property
+    def eta_air_eff(self) -> Float[Array, "*batch"]:
+        """Air viscosity acting on the gap (air drag is left out for two spheres)."""
+        return jnp.zeros_like(self.eta_air) if self.two_spheres else self.eta_air
+
+    @property
+    def v0_visc(self) -> Float[Array, "*batch"]:
+        """Viscous velocity scale 6 pi eta Rs^2 / ms [m/s]."""
+        return 6.0 * jnp.pi * self.eta * self.Rs**2 / self.ms
+
+
+def check_traced(params: Params, x):
+    """Attach run-time range checks of every field to `x` (for traced `Params`).
+
+    Concrete `Params` are checked on construction; under `jit` a `Params` built from traced
+    values is checked here instead, raising an error at run time that names the field.
+    """
+    for name, value in params.float_fields().items():
+        if _is_concrete(value):
+            continue
+        x = eqx.error_if(
+            x,
+            jnp.any(~in_range(name, value)),
+            f"Params.{name} is outside its allowed range {describe_range(name)}",
+        )
+    return x

@@ -1,0 +1,292 @@
+"""The phase integrator: each phase of an impact is its own smooth ODE, ended by events.
+
+physics.md section 3 and 9. A phase integrates the gap `s`, the speed `v` and the four loss
+channels (dry, cap, visc, air) in scaled variables (s / L, v / V, losses / (ms V^2), time in
+L / V), so that one relative tolerance means the same thing in a 1 um contact and in a 1 mm
+withdrawal. Events are located by Newton root finding on the solver's dense output, so the
+phase ends exactly on its event surface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from . import forces
+from .params import Params
+
+Scalar = Float[Array, ""]
+
+
+class Coefficients(eqx.Module):
+    """Everything the force laws of one impact need, computed once per impact."""
+
+    ms: Scalar
+    weight: Scalar  # m g acting on the gap (0 for two spheres)
+    k: Scalar
+    c_damp: Scalar  # alpha sqrt(ms k)
+    F0: Scalar  # bridge force at contact (0 when dry)
+    Rb: Scalar
+    Vw: Scalar
+    s_c: Scalar
+    eta: Scalar
+    Rs: Scalar
+    delta: Scalar
+    R: Scalar
+    eta_air: Scalar
+    rho_air: Scalar
+    drag: str = eqx.field(static=True)
+
+    @classmethod
+    def from_params(cls, params: Params) -> Coefficients:
+        bridge = params.Vt > 0
+        return cls(
+            ms=params.ms,
+            weight=params.m * params.g_eff,
+            k=params.k,
+            c_damp=params.alpha * jnp.sqrt(params.ms * params.k),
+            F0=jnp.where(bridge, params.F0, 0.0),
+            Rb=params.Rb,
+            Vw=jnp.where(bridge, params.Vw, 1.0),  # dummy volume keeps S finite when dry
+            s_c=params.s_c,
+            eta=params.eta,
+            Rs=params.Rs,
+            delta=params.delta,
+            R=params.R,
+            eta_air=params.eta_air_eff,
+            rho_air=params.rho_air,
+            drag=params.drag,
+        )
+
+    def air(self, v):
+        return forces.air_drag(v, self.eta_air, self.R, self.rho_air, self.drag)
+
+    def lubrication(self, s, v):
+        return forces.lubrication_force(s, v, self.eta, self.Rs, self.delta)
+
+
+# A force law maps (s, v, coefficients) to (total force, dissipated power per channel).
+ForceLaw = Callable[[Scalar, Scalar, Coefficients], tuple[Scalar, Float[Array, "4"]]]
+
+
+def approach_law(s, v, c: Coefficients):
+    """No bridge yet: lubrication in the film, gravity, air."""
+    f_visc, f_air = c.lubrication(s, v), c.air(v)
+    power = jnp.stack([0.0 * v, 0.0 * v, -f_visc * v, -f_air * v])
+    return f_visc + f_air - c.weight, power
+
+
+def contact_law(s, v, c: Coefficients):
+    """Solid contact: Hertz + dashpot, the bridge's constant pull -F0, gravity, air."""
+    xi = jnp.maximum(-s, 0.0)
+    f_el = forces.hertz_force(xi, c.k)
+    f_damp = forces.contact_damping_force(xi, -v, c.c_damp)
+    f_cap, f_air = -c.F0, c.air(v)
+    power = jnp.stack([-f_damp * v, -f_cap * v, 0.0 * v, -f_air * v])
+    return f_el + f_damp + f_cap + f_air - c.weight, power
+
+
+def coast_law(s, v, c: Coefficients):
+    """After the clamp released: still in overlap, no contact force, the bridge pulls -F0."""
+    f_cap, f_air = -c.F0, c.air(v)
+    power = jnp.stack([0.0 * v, -f_cap * v, 0.0 * v, -f_air * v])
+    return f_cap + f_air - c.weight, power
+
+
+def withdrawal_law(s, v, c: Coefficients):
+    """Bridge stretched over the gap: Willett's capillary force, lubrication, gravity, air."""
+    f_cap = forces.capillary_force(s, c.F0, c.Rb, c.Vw)
+    f_visc, f_air = c.lubrication(s, v), c.air(v)
+    power = jnp.stack([0.0 * v, -f_cap * v, -f_visc * v, -f_air * v])
+    return f_cap + f_visc + f_air - c.weight, power
+
+
+class Scales(eqx.Module):
+    """Units of one phase: length L, speed V (time L / V, energy ms V^2)."""
+
+    L: Scalar
+    V: Scalar
+    E: Scalar
+
+
+class PhaseEnd(eqx.Module):
+    """Where a phase ended (physical units)."""
+
+    s: Scalar
+    v: Scalar
+    losses: Float[Array, "4"]  # dry, cap, visc, air [J]
+    duration: Scalar
+    fired: tuple[Bool[Array, ""], ...]  # which event ended it, in the order given
+    num_steps: Int[Array, ""]
+    ok: Bool[Array, ""]  # an event (or the skip flag) ended it, not t1 or max_steps
+
+
+# An event condition maps (s, v, coefficients, scales) to a float whose zero is the event.
+EventCondition = Callable[[Scalar, Scalar, Coefficients, Scalar], Scalar]
+
+
+class Phase(eqx.Module):
+    """One phase: its force law and its events (condition, direction) in priority order.
+
+    `direction`: True fires on an up-crossing through zero, False on a down-crossing.
+    """
+
+    name: str = eqx.field(static=True)
+    law: ForceLaw = eqx.field(static=True)
+    conditions: tuple[EventCondition, ...] = eqx.field(static=True)
+    directions: tuple[bool, ...] = eqx.field(static=True)
+
+
+def _vector_field(law):
+    def field(t, y, args):
+        coef, scales, _skip, _floor = args
+        s, v = y[0] * scales.L, y[1] * scales.V
+        force, power = law(s, v, coef)
+        time_unit = scales.L / scales.V
+        dv = force / coef.ms * time_unit / scales.V
+        return jnp.concatenate([jnp.stack([y[1], dv]), power * time_unit / scales.E])
+
+    return field
+
+
+def _event_fn(condition):
+    def fn(t, y, args, **kwargs):
+        coef, scales, _skip, floor = args
+        return condition(y[0] * scales.L, y[1] * scales.V, coef, floor)
+
+    return fn
+
+
+def _skip_event(t, y, args, **kwargs):
+    return args[2]
+
+
+def run_phase(
+    phase: Phase,
+    s0: Scalar,
+    v0: Scalar,
+    coef: Coefficients,
+    L: Scalar,
+    V: Scalar,
+    v_floor: Scalar,
+    skip: Bool[Array, ""],
+    *,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+    t1: float = 1e6,
+) -> PhaseEnd:
+    """Integrate `phase` from gap `s0` and speed `v0` until one of its events fires.
+
+    **Arguments:**
+
+    - `phase`: the force law and events.
+    - `s0`, `v0`: initial gap [m] and speed [m/s].
+    - `coef`: force-law coefficients of this impact.
+    - `L`, `V`: length and speed units of this phase.
+    - `v_floor`: the capture speed handed to the event conditions.
+    - `skip`: if True the phase ends before its first step (a masked batch member).
+    - `rtol`, `atol`: solver tolerances on the scaled state.
+    - `max_steps`: step budget; `t1`: time budget in units of L / V.
+    """
+    scales = Scales(L=L, V=V, E=coef.ms * V**2)
+    zero = jnp.zeros_like(s0)
+    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero])
+    conditions = tuple(_event_fn(c) for c in phase.conditions) + (_skip_event,)
+    event = diffrax.Event(
+        conditions,
+        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
+        direction=phase.directions + (None,),
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field(phase.law)),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=t1,
+        dt0=None,
+        y0=y0,
+        args=(coef, scales, skip, v_floor),
+        event=event,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        adjoint=diffrax.ForwardMode(),
+        max_steps=max_steps,
+        throw=False,
+    )
+    y = sol.ys[-1]
+    fired = tuple(sol.event_mask[: len(phase.conditions)])
+    ok = (sol.result == diffrax.RESULTS.event_occurred) & jnp.any(jnp.stack(sol.event_mask))
+    return PhaseEnd(
+        s=y[0] * L,
+        v=y[1] * V,
+        losses=y[2:] * scales.E,
+        duration=sol.ts[-1] * L / V,
+        fired=fired,
+        num_steps=sol.stats["num_steps"],
+        ok=ok,
+    )
+
+
+# --- event conditions (zero on the event surface) -----------------------------------------
+
+
+def gap(s, v, c, floor):
+    return s
+
+
+def gap_to_rupture(s, v, c, floor):
+    return s - c.s_c
+
+
+def speed(s, v, c, floor):
+    return v
+
+
+def speed_above_floor(s, v, c, floor):
+    return v - floor
+
+
+def downward_speed_above_floor(s, v, c, floor):
+    return -v - floor
+
+
+def clamp_release(s, v, c, floor):
+    # (F_el + F_d) / xi^(1/4) = k xi^(5/4) - c v, continued smoothly to xi < 0
+    xi = -s
+    return c.k * xi * forces.safe_power(jnp.abs(xi), 0.25) - c.c_damp * v
+
+
+APPROACH = Phase(
+    "approach",
+    approach_law,
+    (gap, downward_speed_above_floor),  # touch; caught in the film
+    (False, False),
+)
+CONTACT_CLAMPED = Phase(
+    "contact",
+    contact_law,
+    (clamp_release, speed),  # force reaches zero; pulled back before letting go
+    (False, False),
+)
+CONTACT_UNCLAMPED = Phase(
+    "contact",
+    contact_law,
+    (gap, speed),  # overlap closes; pulled back before letting go
+    (True, False),
+)
+COAST = Phase(
+    "coast",
+    coast_law,
+    (gap, speed),  # leaves the overlap; pulled back before leaving
+    (True, False),
+)
+WITHDRAWAL = Phase(
+    "withdrawal",
+    withdrawal_law,
+    (gap_to_rupture, speed_above_floor),  # rupture; captured by the bridge
+    (True, False),
+)
