@@ -3,7 +3,7 @@
 physics.md section 3 and 9. A phase integrates the gap `s`, the speed `v` and the four loss
 channels (dry, cap, visc, air) in scaled variables (s / L, v / V, losses / (ms V^2), time in
 L / V), so that one relative tolerance means the same thing in a 1 um contact and in a 1 mm
-withdrawal. Events are located by Newton root finding on the solver's dense output, so the
+withdrawal. Events are located by root finding (bisection) on the solver's dense output, so the
 phase ends exactly on its event surface.
 """
 
@@ -14,11 +14,11 @@ from collections.abc import Callable
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
-import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from . import forces
 from .params import Params
+from .root_finding import EventBisection
 
 Scalar = Float[Array, ""]
 
@@ -200,7 +200,7 @@ def run_phase(
     conditions = tuple(_event_fn(c) for c in phase.conditions) + (_skip_event,)
     event = diffrax.Event(
         conditions,
-        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
+        root_finder=EventBisection(rtol=1e-13, atol=1e-13),
         direction=phase.directions + (None,),
     )
     sol = diffrax.diffeqsolve(
