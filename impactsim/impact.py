@@ -21,6 +21,7 @@ from .autodiff import jacobian_jvp
 from .params import Params, check_traced
 from .phases import (
     APPROACH,
+    BACKENDS,
     COAST,
     CONTACT_CLAMPED,
     CONTACT_UNCLAMPED,
@@ -93,12 +94,12 @@ def _masked(end: PhaseEnd, active):
     )
 
 
-def _impact_floats(params: Params, v_in, rtol, atol, max_steps) -> dict:
+def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend) -> dict:
     """The impact as a dict of float scalars (the differentiable core)."""
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
-    opts = dict(rtol=rtol, atol=atol, max_steps=max_steps)
+    opts = dict(rtol=rtol, atol=atol, max_steps=max_steps, backend=backend)
     false = jnp.zeros((), bool)
 
     # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).
@@ -236,7 +237,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps) -> dict:
 
 
 @eqx.filter_jit
-def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int):
+def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str):
     v_in = check_traced(params, v_in)
     v_in = eqx.error_if(
         v_in, ~(jnp.isfinite(v_in) & (v_in > 0)), "impact: v_in must be finite and > 0"
@@ -245,7 +246,7 @@ def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int):
 
     def floats(x):
         dynamic, v = x
-        return _impact_floats(eqx.combine(dynamic, static), v, rtol, atol, max_steps)
+        return _impact_floats(eqx.combine(dynamic, static), v, rtol, atol, max_steps, backend)
 
     out = jacobian_jvp(floats)((dynamic, v_in))
     return ImpactResult(
@@ -263,6 +264,7 @@ def impact(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     max_steps: int = 4096,
+    backend: str = "rk",
 ) -> ImpactResult:
     """Simulate one impact of speed `v_in` onto the wetted plate (or a second grain).
 
@@ -278,6 +280,8 @@ def impact(
     - `rtol`, `atol`: solver tolerances on the scaled state (lengths in units of the phase's
       natural length, speeds of v_in); the defaults give ~1e-9 relative accuracy.
     - `max_steps`: step budget per phase.
+    - `backend`: `"rk"`, the fused Dopri8 integrator (fast under `vmap`), or `"diffrax"`,
+      the same phases through `diffrax.diffeqsolve` (a second integrator to check against).
 
     **Returns:**
 
@@ -298,4 +302,6 @@ def impact(
             raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
     if not (isinstance(max_steps, int) and max_steps > 0):
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
-    return _impact_jit(params, jnp.asarray(v_in, jnp.float64), rtol, atol, max_steps)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return _impact_jit(params, jnp.asarray(v_in, jnp.float64), rtol, atol, max_steps, backend)

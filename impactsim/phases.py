@@ -18,6 +18,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import forces
 from .params import Params
+from .integrator import integrate_to_event
 from .root_finding import EventBisection
 
 Scalar = Float[Array, ""]
@@ -142,9 +143,11 @@ class Phase(eqx.Module):
     directions: tuple[bool, ...] = eqx.field(static=True)
 
 
-def _vector_field(law):
-    def field(t, y, args):
-        coef, scales, _skip, _floor = args
+def _scaled_field(law):
+    """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2))."""
+
+    def field(y, args):
+        coef, scales = args[0], args[1]
         s, v = y[0] * scales.L, y[1] * scales.V
         force, power = law(s, v, coef)
         time_unit = scales.L / scales.V
@@ -154,16 +157,42 @@ def _vector_field(law):
     return field
 
 
-def _event_fn(condition):
-    def fn(t, y, args, **kwargs):
-        coef, scales, _skip, floor = args
+def _scaled_condition(condition):
+    def fn(y, args):
+        coef, scales, floor = args
         return condition(y[0] * scales.L, y[1] * scales.V, coef, floor)
 
     return fn
 
 
-def _skip_event(t, y, args, **kwargs):
-    return args[2]
+BACKENDS = ("rk", "diffrax")
+
+
+def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
+    """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
+    event = diffrax.Event(
+        tuple(lambda t, y, a, c=c, **kw: c(y, a[0]) for c in conditions)
+        + (lambda t, y, a, **kw: a[1],),
+        root_finder=EventBisection(rtol=1e-13, atol=1e-13),
+        direction=tuple(directions) + (None,),
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(lambda t, y, a: field(y, a[0])),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=t1,
+        dt0=None,
+        y0=y0,
+        args=(args, skip),
+        event=event,
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        adjoint=diffrax.ForwardMode(),
+        max_steps=max_steps,
+        throw=False,
+    )
+    fired = list(sol.event_mask[: len(conditions)])
+    ok = (sol.result == diffrax.RESULTS.event_occurred) & jnp.any(jnp.stack(sol.event_mask))
+    return sol.ts[-1], sol.ys[-1], fired, sol.stats["num_steps"], ok
 
 
 def run_phase(
@@ -179,6 +208,7 @@ def run_phase(
     rtol: float,
     atol: float,
     max_steps: int,
+    backend: str = "rk",
     t1: float = 1e6,
 ) -> PhaseEnd:
     """Integrate `phase` from gap `s0` and speed `v0` until one of its events fires.
@@ -193,40 +223,32 @@ def run_phase(
     - `skip`: if True the phase ends before its first step (a masked batch member).
     - `rtol`, `atol`: solver tolerances on the scaled state.
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
+    - `backend`: `"rk"` (the fused integrator) or `"diffrax"` (`diffeqsolve`).
     """
     scales = Scales(L=L, V=V, E=coef.ms * V**2)
     zero = jnp.zeros_like(s0)
     y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero])
-    conditions = tuple(_event_fn(c) for c in phase.conditions) + (_skip_event,)
-    event = diffrax.Event(
-        conditions,
-        root_finder=EventBisection(rtol=1e-13, atol=1e-13),
-        direction=phase.directions + (None,),
-    )
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field(phase.law)),
-        diffrax.Dopri8(),
-        t0=0.0,
-        t1=t1,
-        dt0=None,
-        y0=y0,
-        args=(coef, scales, skip, v_floor),
-        event=event,
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        adjoint=diffrax.ForwardMode(),
-        max_steps=max_steps,
-        throw=False,
-    )
-    y = sol.ys[-1]
-    fired = tuple(sol.event_mask[: len(phase.conditions)])
-    ok = (sol.result == diffrax.RESULTS.event_occurred) & jnp.any(jnp.stack(sol.event_mask))
+    field = _scaled_field(phase.law)
+    conditions = [_scaled_condition(c) for c in phase.conditions]
+    args = (coef, scales, v_floor)
+    if backend == "rk":
+        t, y, fired, steps, ok = integrate_to_event(
+            field, y0, args, conditions, phase.directions, skip,
+            rtol=rtol, atol=atol, max_steps=max_steps, t_max=t1,
+        )
+    elif backend == "diffrax":
+        t, y, fired, steps, ok = _solve_diffrax(
+            field, y0, args, conditions, phase.directions, skip, rtol, atol, max_steps, t1
+        )
+    else:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     return PhaseEnd(
         s=y[0] * L,
         v=y[1] * V,
         losses=y[2:] * scales.E,
-        duration=sol.ts[-1] * L / V,
-        fired=fired,
-        num_steps=sol.stats["num_steps"],
+        duration=t * L / V,
+        fired=tuple(fired),
+        num_steps=steps,
         ok=ok,
     )
 

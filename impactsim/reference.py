@@ -1,0 +1,187 @@
+"""An independent reference model: the same impact physics with scipy's `solve_ivp`.
+
+Plain numpy and scipy (DOP853 with terminal events), written apart from the JAX code so
+that it can check it (tests) and be the baseline it is timed against (benchmarks). It needs
+scipy, which the `test` and `bench` extras install. Scalars only: one impact per call.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import Params
+
+V_FLOOR = 1e-6
+
+
+def _constants(params: Params, alpha: float | None) -> dict[str, float]:
+    f = {name: float(value) for name, value in params.float_fields().items()}
+    two = params.geometry == "sphere-sphere"
+    R = f["R"]
+    m = 4.0 / 3.0 * math.pi * R**3 * f["rho"]
+    Rs, ms = (R / 2, m / 2) if two else (R, m)
+    Rb = 2 * Rs
+    Vw = f["Vt"] * R**3 / Rb**3
+    k = 4.0 / 3.0 * f["E_star"] * math.sqrt(Rs)
+    bridge = f["Vt"] > 0
+    cbrt = Vw ** (1 / 3)
+    return dict(
+        ms=ms,
+        weight=0.0 if two else m * f["g"],
+        k=k,
+        c_damp=(float(params.alpha) if alpha is None else alpha) * math.sqrt(ms * k),
+        F0=2 * math.pi * Rb * f["gamma"] * math.cos(f["theta"]) if bridge else 0.0,
+        Rb=Rb,
+        u=Rb * math.sqrt(Vw) if bridge else 1.0,
+        s_c=Rb * (1 + f["theta"] / 2) * (cbrt + 0.1 * cbrt**2),
+        visc=6 * math.pi * f["eta"] * Rs**2,
+        delta=f["delta"],
+        air=0.0 if two else 6 * math.pi * f["eta_air"] * R,
+        sn=(f["rho_air"] * 2 * R / f["eta_air"]) if f["eta_air"] > 0 else 0.0,
+        h_film=f["h_film"],
+        bridge=bridge,
+        drag=params.drag,
+    )
+
+
+def _air(c, v):
+    force = -c["air"] * v
+    if c["drag"] == "schiller-naumann":
+        force *= 1 + 0.15 * (c["sn"] * abs(v)) ** 0.687
+    return force
+
+
+def _forces(phase, c, s, v):
+    """Total force and dissipated power (dry, cap, visc, air) in one phase."""
+    f_air = _air(c, v)
+    f_cap = f_visc = f_damp = f_el = 0.0
+    if phase == "contact":
+        xi = max(-s, 0.0)
+        f_el = c["k"] * xi**1.5
+        f_damp = -c["c_damp"] * xi**0.25 * v
+        f_cap = -c["F0"]
+    elif phase == "coast":
+        f_cap = -c["F0"]
+    elif phase == "withdrawal":
+        S = max(s, 0.0) / c["u"]
+        f_cap = -c["F0"] / (1 + 1.05 * S + 2.5 * S * S)
+        f_visc = -c["visc"] * v / (max(s, 0.0) + c["delta"])
+    elif phase == "approach":
+        f_visc = -c["visc"] * v / (max(s, 0.0) + c["delta"])
+    total = f_el + f_damp + f_cap + f_visc + f_air - c["weight"]
+    return total, (-f_damp * v, -f_cap * v, -f_visc * v, -f_air * v)
+
+
+def _run(phase, c, s0, v0, L, V, events, rtol, atol):
+    from scipy.integrate import solve_ivp
+
+    E = c["ms"] * V**2
+    T = L / V
+
+    def rhs(t, y):
+        force, power = _forces(phase, c, y[0] * L, y[1] * V)
+        return [y[1], force / c["ms"] * T / V, *(p * T / E for p in power)]
+
+    wrapped = []
+    for fn, direction in events:
+
+        def ev(t, y, fn=fn):
+            return fn(y[0] * L, y[1] * V)
+
+        ev.terminal, ev.direction = True, (1 if direction else -1)
+        wrapped.append(ev)
+    sol = solve_ivp(
+        rhs, (0.0, 1e6), [s0 / L, v0 / V, 0, 0, 0, 0], method="DOP853",
+        rtol=rtol, atol=atol, events=wrapped,
+    )
+    fired = [len(te) > 0 for te in sol.t_events]
+    if not any(fired):
+        raise RuntimeError(f"reference {phase}: no event ({sol.message})")
+    i = fired.index(True)
+    y = sol.y_events[i][0]
+    return y[0] * L, y[1] * V, np.array(y[2:]) * E, sol.t_events[i][0] * T, i, sol.nfev
+
+
+def impact_reference(
+    params: Params,
+    v_in: float,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    alpha: float | None = None,
+):
+    """One impact by scipy `solve_ivp` (DOP853); returns a dict like `ImpactResult`.
+
+    `alpha`: the damping constant, if already known (else `params.alpha`).
+    """
+    c = _constants(params, alpha)
+    floor = V_FLOOR * v_in
+    losses = np.zeros(4)
+    t = 0.0
+    nfev = 0
+    stuck = False
+    s, v = 0.0, -v_in
+    if c["h_film"] > 0:
+        s, v, lo, dt, i, n = _run(
+            "approach", c, c["h_film"], -v_in, c["h_film"], v_in,
+            [(lambda s, v: s, False), (lambda s, v: -v - floor, False)], rtol, atol,
+        )
+        losses += lo
+        t += dt
+        nfev += n
+        stuck = i == 1
+    elastic_out = 0.0
+    t_contact = 0.0
+    if not stuck:
+        V = abs(v)
+        X = (c["ms"] * V**2 / c["k"]) ** 0.4
+        if params.clamp:
+            def release(s, v):
+                return c["k"] * (-s) * abs(s) ** 0.25 - c["c_damp"] * v
+            ends = [(release, False), (lambda s, v: v, False)]
+        else:
+            ends = [(lambda s, v: s, True), (lambda s, v: v, False)]
+        s, v, lo, dt, i, n = _run("contact", c, 0.0, v, X, V, ends, rtol, atol)
+        losses += lo
+        t += dt
+        t_contact += dt
+        nfev += n
+        xi = max(-s, 0.0)
+        stored = 0.4 * c["k"] * xi**2.5
+        if i == 1:
+            stuck, elastic_out = True, stored
+        else:
+            losses[0] += stored
+            if params.clamp and xi > 0:
+                s, v, lo, dt, i, n = _run(
+                    "coast", c, -xi, v, xi, v,
+                    [(lambda s, v: s, True), (lambda s, v: v, False)], rtol, atol,
+                )
+                losses += lo
+                t += dt
+                t_contact += dt
+                nfev += n
+                stuck = i == 1
+    if not stuck and c["bridge"]:
+        if v <= floor:
+            stuck = True
+        else:
+            s, v, lo, dt, i, n = _run(
+                "withdrawal", c, 0.0, v, c["s_c"], v_in,
+                [(lambda s, v: s - c["s_c"], True), (lambda s, v: v - floor, False)],
+                rtol, atol,
+            )
+            losses += lo
+            t += dt
+            nfev += n
+            stuck = i == 1
+    if not stuck:
+        s = c["s_c"] if c["bridge"] else 0.0
+    E_in = 0.5 * c["ms"] * v_in**2 + c["weight"] * c["h_film"]
+    E_out = 0.5 * c["ms"] * v**2 + c["weight"] * s + elastic_out
+    return dict(
+        v_out=0.0 if stuck else v, E_in=E_in, E_out=E_out,
+        loss_dry=losses[0], loss_cap=losses[1], loss_visc=losses[2], loss_air=losses[3],
+        t_contact=t_contact, t_end=t, stuck=stuck, nfev=nfev,
+    )
