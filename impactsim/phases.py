@@ -108,11 +108,23 @@ def withdrawal_law(s, v, c: Coefficients):
 
 
 class Scales(eqx.Module):
-    """Units of one phase: length L, speed V (time L / V, energy ms V^2)."""
+    """Units of one phase: length L, speed V (time L / V, energy ms V^2).
+
+    `accel` and `power` turn a force and a power into scaled rates (multiplications only:
+    these run 13 times a step).
+    """
 
     L: Scalar
     V: Scalar
     E: Scalar
+    accel: Scalar
+    power: Scalar
+
+    @classmethod
+    def of(cls, L, V, ms):
+        E = ms * V**2
+        time_unit = L / V
+        return cls(L=L, V=V, E=E, accel=time_unit / (V * ms), power=time_unit / E)
 
 
 class PhaseEnd(eqx.Module):
@@ -150,9 +162,7 @@ def _scaled_field(law):
         coef, scales = args[0], args[1]
         s, v = y[0] * scales.L, y[1] * scales.V
         force, power = law(s, v, coef)
-        time_unit = scales.L / scales.V
-        dv = force / coef.ms * time_unit / scales.V
-        return jnp.concatenate([jnp.stack([y[1], dv]), power * time_unit / scales.E])
+        return jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
 
     return field
 
@@ -225,7 +235,7 @@ def run_phase(
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
     - `backend`: `"rk"` (the fused integrator) or `"diffrax"` (`diffeqsolve`).
     """
-    scales = Scales(L=L, V=V, E=coef.ms * V**2)
+    scales = Scales.of(L, V, coef.ms)
     zero = jnp.zeros_like(s0)
     y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero])
     field = _scaled_field(phase.law)

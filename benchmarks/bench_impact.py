@@ -1,0 +1,144 @@
+"""Throughput of `jit(vmap(impact))` against scipy's solve_ivp, impact by impact.
+
+Both integrate the same physics (impactsim.reference is an independent numpy/scipy model)
+at the same tolerances, with events, for random impact speeds and bridge volumes. Reported
+as ratios measured in the same run (the machines are shared and noisy):
+
+    python benchmarks/bench_impact.py [--n 10000] [--n-scipy 200] [--devices 2]
+
+`--devices D` also times the batch split over D forced host devices (one per core); it
+must be set before JAX starts, so the script re-executes itself with XLA_FLAGS for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _time(fn, repeats):
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def _draws(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.05, 2.0, n), rng.uniform(0.0, 0.5, n)
+
+
+def measure_jax(n: int, devices: int) -> dict:
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    import impactsim as im
+
+    params = im.Params()
+    v_in, Vt = (jnp.asarray(x) for x in _draws(n))
+
+    def one(Vt, v):
+        return im.impact(params.replace(Vt=Vt), v)
+
+    batched = jax.jit(jax.vmap(one))
+    out = {}
+    if devices > 1:
+        mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+        sharding = NamedSharding(mesh, PartitionSpec("batch"))
+        v_in, Vt = jax.device_put(v_in, sharding), jax.device_put(Vt, sharding)
+    start = time.perf_counter()
+    result = jax.block_until_ready(batched(Vt, v_in))
+    out["compile_s"] = time.perf_counter() - start
+    out["batch_s"] = _time(lambda: jax.block_until_ready(batched(Vt, v_in)), 3)
+    out["per_impact_s"] = out["batch_s"] / n
+    out["stuck"] = int(result.stuck.sum())
+    out["max_ledger"] = float(jnp.max(jnp.abs(result.ledger_residual)))
+    if devices == 1:
+        # forward-mode Jacobian of every output w.r.t. every float field, per impact
+        def jac_one(Vt, v):
+            p = params.replace(Vt=Vt)
+            dyn, static = eqx.partition(p, eqx.is_array)
+            return jax.jacfwd(lambda d: im.impact(eqx.combine(d, static), v).v_out)(dyn)
+
+        m = min(n, 2000)
+        jac = jax.jit(jax.vmap(jac_one))
+        jax.block_until_ready(jac(Vt[:m], v_in[:m]))
+        fwd = jax.jit(jax.vmap(one))
+        jax.block_until_ready(fwd(Vt[:m], v_in[:m]))
+        t_jac = _time(lambda: jax.block_until_ready(jac(Vt[:m], v_in[:m])), 2)
+        t_fwd = _time(lambda: jax.block_until_ready(fwd(Vt[:m], v_in[:m])), 2)
+        out["jacfwd_over_forward"] = t_jac / t_fwd
+        out["jacfwd_inputs"] = len(im.Params().float_fields())
+    return out
+
+
+def measure_scipy(n: int) -> dict:
+    import impactsim as im
+    from impactsim.reference import impact_reference
+
+    params = im.Params()
+    alpha = float(params.alpha)  # the same inversion, computed once
+    v_in, Vt = _draws(n, seed=1)
+    cases = [(params.replace(Vt=float(vt)), float(v)) for v, vt in zip(v_in, Vt)]
+    impact_reference(*cases[0], alpha=alpha)  # warm imports
+    start = time.perf_counter()
+    for p, v in cases:
+        impact_reference(p, v, alpha=alpha)
+    total = time.perf_counter() - start
+    return {"per_impact_s": total / n, "n": n}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10_000, help="impacts in the JAX batch")
+    parser.add_argument("--n-scipy", type=int, default=200, help="impacts through scipy")
+    parser.add_argument("--devices", type=int, default=2, help="also time on D host devices")
+    parser.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        print(json.dumps(measure_jax(args.n, args.child)))
+        return
+
+    runs = {}
+    for devices in sorted({1, args.devices}):
+        env = dict(os.environ)
+        if devices > 1:
+            flag = f"--xla_force_host_platform_device_count={devices}"
+            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flag).strip()
+        proc = subprocess.run(
+            [sys.executable, __file__, "--n", str(args.n), "--child", str(devices)],
+            env=env, capture_output=True, text=True, check=True,
+        )
+        runs[devices] = json.loads(proc.stdout.strip().splitlines()[-1])
+    scipy = measure_scipy(args.n_scipy)
+
+    print(f"impacts: {args.n} (JAX batch), {args.n_scipy} (scipy loop); v_in in [0.05, 2] m/s,")
+    print("Vt in [0, 0.5], defaults otherwise; rtol = atol = 1e-10 in both\n")
+    print(f"{'method':<34}{'per impact':>14}{'ratio':>10}")
+    base = scipy["per_impact_s"]
+    print(f"{'scipy solve_ivp DOP853 (loop)':<34}{base * 1e6:>11.1f} us{1.0:>10.1f}")
+    for devices, run in runs.items():
+        label = f"jit(vmap(impact)), {devices} device" + ("s" if devices > 1 else "")
+        per = run["per_impact_s"]
+        print(f"{label:<34}{per * 1e6:>11.1f} us{base / per:>10.0f}")
+    one = runs[1]
+    print(f"\njit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
+    print(
+        f"jacfwd of v_out w.r.t. all {one['jacfwd_inputs']} float fields, over the forward "
+        f"pass: {one['jacfwd_over_forward']:.1f}x"
+    )
+    print(f"captured in the batch: {one['stuck']}; max |ledger residual|: {one['max_ledger']:.1e}")
+
+
+if __name__ == "__main__":
+    main()

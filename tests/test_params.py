@@ -1,0 +1,93 @@
+"""Params: defaults, derived quantities, validation with clear messages."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim.params import FIELD_RANGES
+
+BAD_VALUES = {
+    "R": [0.0, -1e-3],
+    "rho": [0.0],
+    "g": [-9.81],
+    "E_star": [0.0],
+    "eps": [0.0, 1.2, -0.5],
+    "gamma": [-0.1],
+    "theta": [-0.1, math.pi / 2, 2.0],
+    "Vt": [-0.01],
+    "eta": [-1e-3],
+    "delta": [0.0, -1e-6],
+    "h_film": [-1e-6],
+    "eta_air": [-1e-5],
+    "rho_air": [-1.0],
+}
+
+
+def test_every_field_has_bad_values_listed():
+    assert set(BAD_VALUES) == set(FIELD_RANGES)
+
+
+@pytest.mark.parametrize(
+    "name,value", [(n, v) for n, vs in BAD_VALUES.items() for v in vs + [float("nan")]]
+)
+def test_invalid_field_raises_naming_field_value_and_range(name, value):
+    with pytest.raises(ValueError) as info:
+        im.Params(**{name: value})
+    message = str(info.value)
+    assert f"Params.{name}" in message
+    assert "allowed range" in message
+    assert (repr(value) in message) or ("nan" in message)
+
+
+@pytest.mark.parametrize(
+    "name,value", [("geometry", "sphere-cube"), ("drag", "newton"), ("bridge", "wet")]
+)
+def test_invalid_option_raises(name, value):
+    with pytest.raises(ValueError, match=name):
+        im.Params(**{name: value})
+
+
+def test_batched_field_is_checked_elementwise():
+    im.Params(eps=np.array([0.3, 0.9]))
+    with pytest.raises(ValueError, match="Params.eps"):
+        im.Params(eps=np.array([0.3, 1.5]))
+
+
+def test_defaults_and_derived_quantities():
+    p = im.Params()
+    assert p.eps.dtype == jnp.float64
+    assert float(p.m) == pytest.approx(4 / 3 * math.pi * 1e-9 * 2500, rel=1e-12)
+    assert float(p.m) == pytest.approx(1.0472e-5, rel=1e-4)  # physics.md table
+    assert float(p.Rb) == 2e-3 and float(p.Vw) == pytest.approx(0.25 / 8)
+    assert float(p.F0) == pytest.approx(4 * math.pi * 1e-3 * 0.072, rel=1e-12)
+    vw = 0.25 / 8
+    assert float(p.s_c) == pytest.approx(2e-3 * (vw ** (1 / 3) + 0.1 * vw ** (2 / 3)))
+    assert float(p.k) == pytest.approx(4 / 3 * 36.8e9 * math.sqrt(1e-3))
+    two = im.Params(geometry="sphere-sphere")
+    assert float(two.Rs) == 5e-4 and float(two.ms) == pytest.approx(float(p.m) / 2)
+    assert float(two.Rb) == 1e-3 and float(two.g_eff) == 0.0
+
+
+def test_replace_validates_and_rejects_unknown_fields():
+    p = im.Params().replace(eps=0.5)
+    assert float(p.eps) == 0.5
+    with pytest.raises(ValueError, match="Params.eps"):
+        im.Params().replace(eps=2.0)
+    with pytest.raises(ValueError, match="no field"):
+        im.Params().replace(epsilon=0.5)
+
+
+@pytest.mark.parametrize("v_in", [-0.1, 0.0, float("nan"), float("inf")])
+def test_bad_impact_speed_raises(v_in):
+    with pytest.raises(ValueError, match="v_in"):
+        im.impact(im.Params(), v_in)
+
+
+def test_bad_solver_options_raise():
+    with pytest.raises(ValueError, match="rtol"):
+        im.impact(im.Params(), 0.5, rtol=0.0)
+    with pytest.raises(ValueError, match="backend"):
+        im.impact(im.Params(), 0.5, backend="euler")

@@ -1,0 +1,74 @@
+"""alpha(eps): the inversion, the unclamped closed form, the clamped numbers, derivatives."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import impactsim as im
+
+EPS = jnp.array([0.3, 0.5, 0.82, 0.9, 0.99])
+
+
+def scipy_restitution(alpha, clamp):
+    """The scale-free contact x'' = -x^1.5 - alpha x^0.25 x' by scipy (independent)."""
+
+    def rhs(t, y):
+        x = max(y[0], 0.0)
+        return [y[1], -(x**1.5) - alpha * x**0.25 * y[1]]
+
+    def release(t, y):
+        return y[0] * abs(y[0]) ** 0.25 + alpha * y[1]
+
+    def closed(t, y):
+        return y[0]
+
+    event = release if clamp else closed
+    event.terminal, event.direction = True, -1
+    sol = solve_ivp(rhs, (0, 50), [0.0, 1.0], method="DOP853", rtol=1e-13, atol=1e-15,
+                    events=[event])
+    return -sol.y_events[0][0][1]
+
+
+def test_unclamped_closed_form_is_the_inverse_of_the_ode():
+    alpha = im.alpha_from_eps(EPS, clamp=False)
+    np.testing.assert_allclose(alpha, im.alpha_closed_form(EPS), rtol=0, atol=0)
+    back = jax.vmap(lambda a: im.restitution_of_alpha(a, clamp=False))(alpha)
+    np.testing.assert_allclose(back, EPS, rtol=0, atol=1e-10)
+    for a, e in zip(np.asarray(alpha), np.asarray(EPS)):
+        assert scipy_restitution(a, clamp=False) == pytest.approx(float(e), abs=1e-10)
+
+
+def test_clamped_inversion_reaches_1e_10_and_agrees_with_scipy():
+    alpha = im.alpha_from_eps(EPS, clamp=True)
+    back = jax.vmap(lambda a: im.restitution_of_alpha(a, clamp=True))(alpha)
+    np.testing.assert_allclose(back, EPS, rtol=0, atol=1e-10)
+    for a, e in zip(np.asarray(alpha), np.asarray(EPS)):
+        assert scipy_restitution(a, clamp=True) == pytest.approx(float(e), abs=1e-10)
+    # the clamp needs more damping for the same restitution
+    assert np.all(np.asarray(alpha) > np.asarray(im.alpha_closed_form(EPS)))
+
+
+def test_clamp_raises_restitution_as_physics_md_states():
+    # the unclamped alpha for 0.3 and 0.9 gives 0.397 and 0.902 with the clamp
+    for target, clamped in [(0.3, 0.397), (0.9, 0.902)]:
+        e = im.restitution_of_alpha(im.alpha_closed_form(target), clamp=True)
+        assert float(e) == pytest.approx(clamped, abs=5e-4)
+
+
+def test_elastic_limit():
+    assert float(im.alpha_from_eps(1.0)) == 0.0
+    assert float(im.restitution_of_alpha(0.0)) == pytest.approx(1.0, abs=1e-11)
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+@pytest.mark.parametrize("eps", [0.4, 0.82, 0.97])
+def test_derivative_by_implicit_function_theorem_matches_finite_difference(clamp, eps):
+    grad = jax.grad(lambda e: im.alpha_from_eps(e, clamp=clamp))(eps)
+    h = 1e-5
+    fd = (im.alpha_from_eps(eps + h, clamp) - im.alpha_from_eps(eps - h, clamp)) / (2 * h)
+    assert float(grad) == pytest.approx(float(fd), rel=1e-6)
+    # and forward mode agrees with reverse mode
+    fwd = jax.jacfwd(lambda e: im.alpha_from_eps(e, clamp=clamp))(eps)
+    assert float(fwd) == pytest.approx(float(grad), rel=1e-12)
