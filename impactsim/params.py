@@ -152,6 +152,13 @@ class Params(eqx.Module):
             raise ValueError(f"Params has no field(s) {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
 
+    def vmap_axes(self):
+        """`in_axes` for `jax.vmap`: 0 for batched (array-valued) fields, None for scalars.
+
+        Example: `jax.vmap(impact, in_axes=(params.vmap_axes(), 0))(params, v_in)`.
+        """
+        return jax.tree.map(lambda x: 0 if jnp.ndim(x) else None, self)
+
     def float_fields(self) -> dict[str, Float[Array, "*batch"]]:
         """The float fields by name, in declaration order."""
         return {name: getattr(self, name) for name in FIELD_RANGES}

@@ -181,8 +181,8 @@ BACKENDS = ("rk", "diffrax")
 def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
     """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
     event = diffrax.Event(
-        tuple(lambda t, y, a, c=c, **kw: c(y, a[0]) for c in conditions)
-        + (lambda t, y, a, **kw: a[1],),
+        tuple(lambda t, y, args, c=c, **kw: c(y, args[0]) for c in conditions)
+        + (lambda t, y, args, **kw: args[1],),
         root_finder=EventBisection(rtol=1e-13, atol=1e-13),
         direction=tuple(directions) + (None,),
     )

@@ -1,0 +1,72 @@
+"""One impact against the closed forms of physics.md section 5 (each to 1e-7 relative)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import closed_forms as cf
+
+SPEEDS = jnp.array([0.05, 0.2, 0.6, 1.5, 5.0])
+EPS = jnp.array([0.3, 0.6, 0.82, 0.99])
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+def test_dry_restitution_is_eps_at_every_speed(clamp):
+    dry = im.Params(Vt=0.0, g=0.0, eta_air=0.0, clamp=clamp)
+
+    def ratio(eps, v):
+        return im.impact(dry.replace(eps=eps), v).eps_eff
+
+    grid = jax.jit(jax.vmap(jax.vmap(ratio, (None, 0)), (0, None)))(EPS, SPEEDS)
+    np.testing.assert_allclose(grid, jnp.broadcast_to(EPS[:, None], grid.shape), rtol=1e-7)
+
+
+def test_capillary_only_loses_the_closed_form_integral():
+    p = im.Params(g=0.0, eta_air=0.0, eps=1.0, eta=0.0)
+    for Vt in [0.01, 0.25]:
+        q = p.replace(Vt=Vt)
+        r = im.impact(q, 0.6)
+        assert not r.stuck
+        assert float(r.E_in - r.E_out) == pytest.approx(float(cf.capillary_loss(q)), rel=1e-7)
+        assert float(r.loss_cap) == pytest.approx(float(cf.capillary_loss(q)), rel=1e-7)
+        assert float(r.s_end) == pytest.approx(float(q.s_c), rel=1e-12)
+
+
+def test_viscous_only_withdrawal_speed_and_capture_threshold():
+    p = im.Params(g=0.0, eta_air=0.0, eps=1.0, gamma=0.0)
+    v_crit = float(cf.viscous_critical_speed(p))
+    for v in [0.6, 0.05, 1.01 * v_crit]:
+        r = im.impact(p, v)
+        expected = float(cf.viscous_withdrawal_speed(p, v))
+        assert not r.stuck
+        assert float(r.v_out) == pytest.approx(expected, rel=1e-7, abs=1e-7 * v)
+        assert float(r.loss_visc) == pytest.approx(float(cf.viscous_loss(p, v)), rel=1e-7)
+    for v in [0.99 * v_crit, 0.5 * v_crit]:
+        r = im.impact(p, v)
+        assert bool(r.stuck) and float(r.v_out) == 0.0
+        # it creeps towards s* = delta (exp(v/v0) - 1) and is stopped by the speed floor
+        s_star = float(p.delta) * np.expm1(v / float(p.v0_visc))
+        assert float(r.s_end) == pytest.approx(s_star, rel=1e-4)
+        assert float(r.s_end) < float(p.s_c)
+
+
+def test_air_only_linear_drag_through_film_and_bridge():
+    # Stokes drag alone: ms dv/ds = -6 pi eta_air R, exact over the film and the bridge
+    # range. A stiff contact (E* = 1e15 Pa, 0.14 us) keeps the drag felt in contact < 1e-8.
+    p = im.Params(g=0.0, eps=1.0, eta=0.0, gamma=0.0, E_star=1e15, h_film=1e-4)
+    r = im.impact(p, 0.6)
+    distance = float(p.h_film + p.s_c)
+    assert float(r.v_out) == pytest.approx(float(cf.stokes_linear_speed(p, 0.6, distance)),
+                                           rel=1e-7)
+    b = 6 * np.pi * float(p.eta_air * p.R)
+    assert float(r.t_contact) * b / float(p.m) < 1e-8
+
+
+def test_paper_impact_numbers():
+    # physics.md section 8: at 0.6 m/s the viscous loss is 58 nJ (withdrawal from 0.49 m/s)
+    r = im.impact(im.Params(), 0.6)
+    assert float(r.loss_visc) * 1e9 == pytest.approx(58, abs=0.5)
+    assert float(r.loss_cap) == pytest.approx(float(cf.capillary_loss(im.Params())), rel=1e-6)
+    assert 5e-6 < float(r.t_contact) < 1.2e-5  # ~8 us contact

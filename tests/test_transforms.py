@@ -1,0 +1,98 @@
+"""jit, vmap and derivatives of `impact`; a second integrator (diffrax) and scipy agree."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim.reference import impact_reference
+
+OUTPUTS = ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air")
+FIELDS = ("eps", "Vt", "delta", "eta", "gamma", "R")
+
+
+def test_jit_vmap_equals_python_loop():
+    p = im.Params()
+    rng = np.random.default_rng(3)
+    v = jnp.asarray(rng.uniform(0.05, 2.0, 24))
+    Vt = jnp.asarray(rng.uniform(0.0, 0.5, 24))
+    batch = jax.jit(jax.vmap(lambda Vt, v: im.impact(p.replace(Vt=Vt), v)))(Vt, v)
+    assert 0 < int(batch.stuck.sum()) < 24  # the batch mixes captures and rebounds
+    for i in range(24):
+        one = im.impact(p.replace(Vt=Vt[i]), v[i])
+        for name in OUTPUTS + ("E_out", "t_end", "t_contact"):
+            assert float(getattr(one, name)) == pytest.approx(
+                float(getattr(batch, name)[i]), rel=1e-12, abs=1e-12 * float(one.E_in)
+            ), name
+        assert bool(one.stuck) == bool(batch.stuck[i])
+
+
+def test_vmap_over_whole_params():
+    ps = im.Params(eps=jnp.array([0.5, 0.9]), Vt=jnp.array([0.1, 0.3]))
+    out = jax.vmap(im.impact, in_axes=(ps.vmap_axes(), 0))(ps, jnp.array([0.4, 0.8]))
+    for i, (e, vt, v) in enumerate([(0.5, 0.1, 0.4), (0.9, 0.3, 0.8)]):
+        one = im.impact(im.Params(eps=e, Vt=vt), v)
+        assert float(out.v_out[i]) == pytest.approx(float(one.v_out), rel=1e-12)
+
+
+def _jacobian(p, v):
+    dyn, static = eqx.partition(p, eqx.is_array)
+    fn = lambda d: {k: getattr(im.impact(eqx.combine(d, static), v), k) for k in OUTPUTS}  # noqa: E731
+    return jax.jacfwd(fn)(dyn)
+
+
+def test_forward_gradients_match_central_differences():
+    p, v = im.Params(), 0.6
+    jac = _jacobian(p, v)
+    for field in FIELDS:
+        x0 = float(getattr(p, field))
+        h = 1e-4 * x0
+        up = im.impact(p.replace(**{field: x0 + h}), v)
+        down = im.impact(p.replace(**{field: x0 - h}), v)
+        for out in OUTPUTS:
+            fd = (float(getattr(up, out)) - float(getattr(down, out))) / (2 * h)
+            ad = float(getattr(jac[out], field))
+            scale = max(abs(fd), 1e-3 * abs(float(getattr(im.impact(p, v), out))) / x0)
+            assert abs(ad - fd) <= 1e-5 * scale, (field, out, ad, fd)
+
+
+def test_reverse_mode_equals_forward_mode_and_is_finite_for_every_field():
+    p, v = im.Params(), 0.6
+    grad = jax.grad(lambda q: im.impact(q, v).v_out)(p)
+    jac = _jacobian(p, v)["v_out"]
+    for name in p.float_fields():
+        g, j = float(getattr(grad, name)), float(getattr(jac, name))
+        assert np.isfinite(g)
+        assert g == pytest.approx(j, rel=1e-10, abs=1e-300)
+    dv = jax.grad(lambda v: im.impact(p, v).v_out)(v)
+    assert np.isfinite(float(dv)) and float(dv) > 0
+
+
+def test_gradients_finite_for_a_captured_grain():
+    grad = jax.grad(lambda q: im.impact(q, 0.05).E_out)(im.Params())
+    assert all(np.isfinite(float(x)) for x in grad.float_fields().values())
+
+
+CASES = [
+    (im.Params(), 0.6),
+    (im.Params(Vt=0.03228934215007262), 0.18937203498819147),  # only just ruptures
+    (im.Params(Vt=0.5), 0.05),  # captured by the bridge
+    (im.Params(h_film=2e-5, drag="schiller-naumann"), 0.9),
+    (im.Params(clamp=False, Vt=0.1), 0.4),
+]
+
+
+@pytest.mark.parametrize("params,v", CASES)
+def test_diffrax_backend_and_scipy_reference_agree(params, v):
+    ours = im.impact(params, v)
+    second = im.impact(params, v, backend="diffrax")
+    ref = impact_reference(params, v)
+    assert bool(ours.stuck) == bool(second.stuck) == ref["stuck"]
+    for name in OUTPUTS + ("E_out",):
+        a, b, c = float(getattr(ours, name)), float(getattr(second, name)), ref[name]
+        tol = 2e-7 * float(ours.E_in) if name != "v_out" else 2e-7 * v
+        if name == "v_out":
+            tol = max(tol, 1e-9)
+        assert abs(a - b) <= tol and abs(a - c) <= tol, (name, a, b, c)
