@@ -117,7 +117,10 @@ def main(argv=None):
             env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flag).strip()
         proc = subprocess.run(
             [sys.executable, __file__, "--n", str(args.n), "--child", str(devices)],
-            env=env, capture_output=True, text=True, check=True,
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
         )
         runs[devices] = json.loads(proc.stdout.strip().splitlines()[-1])
     scipy = measure_scipy(args.n_scipy)

@@ -15,4 +15,8 @@ __all__ = [
     "Params",
     "closed_forms",
     "forces",
-    "impact", "alpha_closed_form", "alpha_from_eps", "restitution_of_alpha"]
+    "impact",
+    "alpha_closed_form",
+    "alpha_from_eps",
+    "restitution_of_alpha",
+]

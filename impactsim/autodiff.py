@@ -42,6 +42,7 @@ def jacobian_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
     @wrapped.defjvp
     def _jvp(primals, tangents):
         (x,), (dx,) = primals, tangents
+
         def value_twice(x):
             y = fn(x)
             return y, y

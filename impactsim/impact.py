@@ -105,9 +105,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend) -> dict
     # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).
     has_film = params.h_film > 0
     film = jnp.where(has_film, params.h_film, params.R)
-    approach = run_phase(
-        APPROACH, film, -v_in, coef, film, v_in, v_floor, ~has_film, **opts
-    )
+    approach = run_phase(APPROACH, film, -v_in, coef, film, v_in, v_floor, ~has_film, **opts)
     caught_in_film = has_film & approach.fired[1]
     v_touch = jnp.where(has_film & ~caught_in_film, approach.v, -v_in)
 
@@ -231,7 +229,9 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend) -> dict
     )
     finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
     out["v_out"] = eqx.error_if(
-        out["v_out"], ~finite, "impact: non-finite result (please report this parameter set)"
+        out["v_out"],
+        ~finite,
+        "impact: non-finite result (please report this parameter set)",
     )
     return out
 

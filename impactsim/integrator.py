@@ -161,8 +161,7 @@ def integrate_to_event(
     def locate(carry):
         lo, hi, g_lo, g_hi, side, it = carry
         theta = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
-        theta = jnp.where(jnp.isfinite(theta) & (theta > lo) & (theta < hi), theta,
-                          0.5 * (lo + hi))
+        theta = jnp.where(jnp.isfinite(theta) & (theta > lo) & (theta < hi), theta, 0.5 * (lo + hi))
         g_theta = event_value(theta)
         same_as_lo = (g_theta > 0) == (g_lo > 0)
         # Illinois: halve the stale end's value when the same end is kept twice

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from . import forces
-from .params import Params
 from .integrator import integrate_to_event
+from .params import Params
 from .root_finding import EventBisection
 
 Scalar = Float[Array, ""]
@@ -132,7 +132,7 @@ class PhaseEnd(eqx.Module):
 
     s: Scalar
     v: Scalar
-    losses: Float[Array, "4"]  # dry, cap, visc, air [J]
+    losses: Float[Array, 4]  # dry, cap, visc, air [J]
     duration: Scalar
     fired: tuple[Bool[Array, ""], ...]  # which event ended it, in the order given
     num_steps: Int[Array, ""]
@@ -243,8 +243,16 @@ def run_phase(
     args = (coef, scales, v_floor)
     if backend == "rk":
         t, y, fired, steps, ok = integrate_to_event(
-            field, y0, args, conditions, phase.directions, skip,
-            rtol=rtol, atol=atol, max_steps=max_steps, t_max=t1,
+            field,
+            y0,
+            args,
+            conditions,
+            phase.directions,
+            skip,
+            rtol=rtol,
+            atol=atol,
+            max_steps=max_steps,
+            t_max=t1,
         )
     elif backend == "diffrax":
         t, y, fired, steps, ok = _solve_diffrax(

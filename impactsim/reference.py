@@ -93,8 +93,13 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol):
         ev.terminal, ev.direction = True, (1 if direction else -1)
         wrapped.append(ev)
     sol = solve_ivp(
-        rhs, (0.0, 1e6), [s0 / L, v0 / V, 0, 0, 0, 0], method="DOP853",
-        rtol=rtol, atol=atol, events=wrapped,
+        rhs,
+        (0.0, 1e6),
+        [s0 / L, v0 / V, 0, 0, 0, 0],
+        method="DOP853",
+        rtol=rtol,
+        atol=atol,
+        events=wrapped,
     )
     fired = [len(te) > 0 for te in sol.t_events]
     if not any(fired):
@@ -124,8 +129,15 @@ def impact_reference(
     s, v = 0.0, -v_in
     if c["h_film"] > 0:
         s, v, lo, dt, i, n = _run(
-            "approach", c, c["h_film"], -v_in, c["h_film"], v_in,
-            [(lambda s, v: s, False), (lambda s, v: -v - floor, False)], rtol, atol,
+            "approach",
+            c,
+            c["h_film"],
+            -v_in,
+            c["h_film"],
+            v_in,
+            [(lambda s, v: s, False), (lambda s, v: -v - floor, False)],
+            rtol,
+            atol,
         )
         losses += lo
         t += dt
@@ -137,8 +149,10 @@ def impact_reference(
         V = abs(v)
         X = (c["ms"] * V**2 / c["k"]) ** 0.4
         if params.clamp:
+
             def release(s, v):
                 return c["k"] * (-s) * abs(s) ** 0.25 - c["c_damp"] * v
+
             ends = [(release, False), (lambda s, v: v, False)]
         else:
             ends = [(lambda s, v: s, True), (lambda s, v: v, False)]
@@ -155,8 +169,15 @@ def impact_reference(
             losses[0] += stored
             if params.clamp and xi > 0:
                 s, v, lo, dt, i, n = _run(
-                    "coast", c, -xi, v, xi, v,
-                    [(lambda s, v: s, True), (lambda s, v: v, False)], rtol, atol,
+                    "coast",
+                    c,
+                    -xi,
+                    v,
+                    xi,
+                    v,
+                    [(lambda s, v: s, True), (lambda s, v: v, False)],
+                    rtol,
+                    atol,
                 )
                 losses += lo
                 t += dt
@@ -168,9 +189,15 @@ def impact_reference(
             stuck = True
         else:
             s, v, lo, dt, i, n = _run(
-                "withdrawal", c, 0.0, v, c["s_c"], v_in,
+                "withdrawal",
+                c,
+                0.0,
+                v,
+                c["s_c"],
+                v_in,
                 [(lambda s, v: s - c["s_c"], True), (lambda s, v: v - floor, False)],
-                rtol, atol,
+                rtol,
+                atol,
             )
             losses += lo
             t += dt
@@ -181,7 +208,15 @@ def impact_reference(
     E_in = 0.5 * c["ms"] * v_in**2 + c["weight"] * c["h_film"]
     E_out = 0.5 * c["ms"] * v**2 + c["weight"] * s + elastic_out
     return dict(
-        v_out=0.0 if stuck else v, E_in=E_in, E_out=E_out,
-        loss_dry=losses[0], loss_cap=losses[1], loss_visc=losses[2], loss_air=losses[3],
-        t_contact=t_contact, t_end=t, stuck=stuck, nfev=nfev,
+        v_out=0.0 if stuck else v,
+        E_in=E_in,
+        E_out=E_out,
+        loss_dry=losses[0],
+        loss_cap=losses[1],
+        loss_visc=losses[2],
+        loss_air=losses[3],
+        t_contact=t_contact,
+        t_end=t,
+        stuck=stuck,
+        nfev=nfev,
     )

@@ -125,7 +125,8 @@ def alpha_from_eps(eps: Float[Array, "*batch"], clamp: bool = True) -> Float[Arr
     """Damping constant alpha that gives dry restitution `eps`.
 
     With the clamp, eps(alpha) is inverted by Newton's method to |eps(alpha) - eps| < 1e-12;
-    without it the closed form is exact. Differentiable in `eps` by the implicit function theorem; vectorised over `eps`.
+    without it the closed form is exact. Differentiable in `eps` by the implicit function
+    theorem; vectorised over `eps`.
 
     **Arguments:**
 

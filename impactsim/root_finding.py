@@ -54,7 +54,11 @@ class EventBisection(optx.AbstractRootFinder):
         same_side = (value > 0) == state.lower_positive
         lower = jnp.where(same_side, y, state.lower)
         upper = jnp.where(same_side, state.upper, y)
-        return lower + 0.5 * (upper - lower), _State(lower, upper, state.lower_positive), aux
+        return (
+            lower + 0.5 * (upper - lower),
+            _State(lower, upper, state.lower_positive),
+            aux,
+        )
 
     def terminate(self, fn, y, args, options, state: _State, tags):
         width = jnp.abs(state.upper - state.lower)

@@ -18,7 +18,10 @@ def test_capillary_loss_matches_quadrature(Vt, theta, geometry):
     p = im.Params(Vt=Vt, theta=theta, geometry=geometry)
     F0, Rb, Vw, s_c = (float(x) for x in (p.F0, p.Rb, p.Vw, p.s_c))
     integral, _ = quad(
-        lambda s: -float(forces.capillary_force(s, F0, Rb, Vw)), 0.0, s_c, epsabs=0,
+        lambda s: -float(forces.capillary_force(s, F0, Rb, Vw)),
+        0.0,
+        s_c,
+        epsabs=0,
         epsrel=1e-13,
     )
     assert float(cf.capillary_loss(p)) == pytest.approx(integral, rel=1e-11)

@@ -58,8 +58,9 @@ def test_air_only_linear_drag_through_film_and_bridge():
     p = im.Params(g=0.0, eps=1.0, eta=0.0, gamma=0.0, E_star=1e15, h_film=1e-4)
     r = im.impact(p, 0.6)
     distance = float(p.h_film + p.s_c)
-    assert float(r.v_out) == pytest.approx(float(cf.stokes_linear_speed(p, 0.6, distance)),
-                                           rel=1e-7)
+    assert float(r.v_out) == pytest.approx(
+        float(cf.stokes_linear_speed(p, 0.6, distance)), rel=1e-7
+    )
     b = 6 * np.pi * float(p.eta_air * p.R)
     assert float(r.t_contact) * b / float(p.m) < 1e-8
 

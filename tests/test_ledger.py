@@ -23,9 +23,7 @@ parameters = st.fixed_dictionaries(
     }
 )
 speeds = log_uniform(0.01, 3.0)
-SETTINGS = settings(
-    max_examples=110, deadline=None, suppress_health_check=[HealthCheck.too_slow]
-)
+SETTINGS = settings(max_examples=110, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 seen = {"stuck": 0, "free": 0}
 
 

@@ -26,8 +26,9 @@ def scipy_restitution(alpha, clamp):
 
     event = release if clamp else closed
     event.terminal, event.direction = True, -1
-    sol = solve_ivp(rhs, (0, 50), [0.0, 1.0], method="DOP853", rtol=1e-13, atol=1e-15,
-                    events=[event])
+    sol = solve_ivp(
+        rhs, (0, 50), [0.0, 1.0], method="DOP853", rtol=1e-13, atol=1e-15, events=[event]
+    )
     return -sol.y_events[0][0][1]
 
 
