@@ -17,16 +17,22 @@ Scalar = Float[Array, "*batch"]
 
 def _power(x, p: float):
     # sqrt is several times cheaper than a general float64 pow, and these are hot
-    root = jnp.sqrt(x)
-    return {0.25: jnp.sqrt(root), 0.5: root, 1.5: x * root, 2.5: x * x * root}.get(p, None)
+    if p == 0.25:
+        return jnp.sqrt(jnp.sqrt(x))
+    if p == 0.5:
+        return jnp.sqrt(x)
+    if p == 1.5:
+        return x * jnp.sqrt(x)
+    if p == 2.5:
+        return x * x * jnp.sqrt(x)
+    return x**p
 
 
 def safe_power(x: ArrayLike, p: float) -> Scalar:
     """x**p for x >= 0, 0 at x = 0, with a finite (zero) gradient at 0."""
     positive = x > 0
     x_safe = jnp.where(positive, x, 1.0)
-    value = _power(x_safe, p) if p in (0.25, 0.5, 1.5, 2.5) else x_safe**p
-    return jnp.where(positive, value, 0.0)
+    return jnp.where(positive, _power(x_safe, p), 0.0)
 
 
 def hertz_force(xi: ArrayLike, k: ArrayLike) -> Scalar:

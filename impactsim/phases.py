@@ -143,26 +143,58 @@ class PhaseEnd(eqx.Module):
 EventCondition = Callable[[Scalar, Scalar, Coefficients, Scalar], Scalar]
 
 
+class QuarticClock(eqx.Module):
+    """Integrate in sigma with t = sigma^4 / (c + sigma^3) (scaled time).
+
+    Why: the contact damping grows like xi^(1/4) ~ t^(1/4) from touch, so the contact
+    solution is a series in t^(1/4). In t it is singular (the controller starts with tiny
+    steps and needs ~20 extra); in sigma it is smooth, since t ~ sigma^4 / c near touch.
+    Later t ~ sigma, so the rest of the contact is not compressed into a short sigma range
+    (t = sigma^4 took ~15% more steps, and more near eps = 1).
+    """
+
+    c: float = eqx.field(static=True, default=0.3)
+
+    def time(self, sigma):
+        return sigma**4 / (self.c + sigma**3)
+
+    def rate(self, sigma):
+        """dt / d sigma."""
+        cube = sigma**3
+        return cube * (4 * self.c + cube) / (self.c + cube) ** 2
+
+
 class Phase(eqx.Module):
     """One phase: its force law and its events (condition, direction) in priority order.
 
     `direction`: True fires on an up-crossing through zero, False on a down-crossing.
+    `clock`: the independent variable the phase is integrated in (None: time itself).
+    `h0`: the first trial step, in that variable.
     """
 
     name: str = eqx.field(static=True)
     law: ForceLaw = eqx.field(static=True)
     conditions: tuple[EventCondition, ...] = eqx.field(static=True)
     directions: tuple[bool, ...] = eqx.field(static=True)
+    clock: QuarticClock | None = eqx.field(static=True, default=None)
+    h0: float = eqx.field(static=True, default=1e-3)
 
 
-def _scaled_field(law):
-    """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2))."""
+def _scaled_field(law, clock: QuarticClock | None = None):
+    """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2)[, sigma]).
+
+    With a `clock` the independent variable is sigma, carried as the last component
+    (d sigma / d sigma = 1) so that the field stays autonomous.
+    """
 
     def field(y, args):
         coef, scales = args[0], args[1]
         s, v = y[0] * scales.L, y[1] * scales.V
         force, power = law(s, v, coef)
-        return jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
+        rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
+        if clock is None:
+            return rates
+        return jnp.concatenate([clock.rate(y[-1]) * rates, jnp.ones((1,), y.dtype)])
 
     return field
 
@@ -237,8 +269,8 @@ def run_phase(
     """
     scales = Scales.of(L, V, coef.ms)
     zero = jnp.zeros_like(s0)
-    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero])
-    field = _scaled_field(phase.law)
+    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero] + [zero] * (phase.clock is not None))
+    field = _scaled_field(phase.law, phase.clock)
     conditions = [_scaled_condition(c) for c in phase.conditions]
     args = (coef, scales, v_floor)
     if backend == "rk":
@@ -252,19 +284,29 @@ def run_phase(
             rtol=rtol,
             atol=atol,
             max_steps=max_steps,
-            t_max=t1,
+            h0=phase.h0,
+            t_max=t1,  # sigma >= t: a budget in t is one in sigma
         )
     elif backend == "diffrax":
         t, y, fired, steps, ok = _solve_diffrax(
-            field, y0, args, conditions, phase.directions, skip, rtol, atol, max_steps, t1
+            field,
+            y0,
+            args,
+            conditions,
+            phase.directions,
+            skip,
+            rtol,
+            atol,
+            max_steps,
+            t1,
         )
     else:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     return PhaseEnd(
         s=y[0] * L,
         v=y[1] * V,
-        losses=y[2:] * scales.E,
-        duration=t * L / V,
+        losses=y[2:6] * scales.E,
+        duration=(t if phase.clock is None else phase.clock.time(t)) * L / V,
         fired=tuple(fired),
         num_steps=steps,
         ok=ok,
@@ -311,12 +353,16 @@ CONTACT_CLAMPED = Phase(
     contact_law,
     (clamp_release, speed),  # force reaches zero; pulled back before letting go
     (False, False),
+    clock=QuarticClock(),
+    h0=0.2,
 )
 CONTACT_UNCLAMPED = Phase(
     "contact",
     contact_law,
     (gap, speed),  # overlap closes; pulled back before letting go
     (True, False),
+    clock=QuarticClock(),
+    h0=0.2,
 )
 COAST = Phase(
     "coast",

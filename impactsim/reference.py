@@ -122,29 +122,23 @@ def impact_reference(
     """
     c = _constants(params, alpha)
     floor = V_FLOOR * v_in
-    losses = np.zeros(4)
-    t = 0.0
-    nfev = 0
+    tally = {"losses": np.zeros(4), "t": 0.0, "t_contact": 0.0, "nfev": 0}
+
+    def run(phase, s0, v0, L, V, ends, in_contact=False):
+        s, v, lo, dt, i, n = _run(phase, c, s0, v0, L, V, ends, rtol, atol)
+        tally["losses"] += lo
+        tally["t"] += dt
+        tally["t_contact"] += dt if in_contact else 0.0
+        tally["nfev"] += n
+        return s, v, i == 1  # the second event of every phase is a capture
+
+    losses = tally["losses"]
     stuck = False
     s, v = 0.0, -v_in
     if c["h_film"] > 0:
-        s, v, lo, dt, i, n = _run(
-            "approach",
-            c,
-            c["h_film"],
-            -v_in,
-            c["h_film"],
-            v_in,
-            [(lambda s, v: s, False), (lambda s, v: -v - floor, False)],
-            rtol,
-            atol,
-        )
-        losses += lo
-        t += dt
-        nfev += n
-        stuck = i == 1
+        ends = [(lambda s, v: s, False), (lambda s, v: -v - floor, False)]
+        s, v, stuck = run("approach", c["h_film"], -v_in, c["h_film"], v_in, ends)
     elastic_out = 0.0
-    t_contact = 0.0
     if not stuck:
         V = abs(v)
         X = (c["ms"] * V**2 / c["k"]) ** 0.4
@@ -156,53 +150,22 @@ def impact_reference(
             ends = [(release, False), (lambda s, v: v, False)]
         else:
             ends = [(lambda s, v: s, True), (lambda s, v: v, False)]
-        s, v, lo, dt, i, n = _run("contact", c, 0.0, v, X, V, ends, rtol, atol)
-        losses += lo
-        t += dt
-        t_contact += dt
-        nfev += n
+        s, v, stuck = run("contact", 0.0, v, X, V, ends, in_contact=True)
         xi = max(-s, 0.0)
         stored = 0.4 * c["k"] * xi**2.5
-        if i == 1:
-            stuck, elastic_out = True, stored
+        if stuck:
+            elastic_out = stored
         else:
             losses[0] += stored
             if params.clamp and xi > 0:
-                s, v, lo, dt, i, n = _run(
-                    "coast",
-                    c,
-                    -xi,
-                    v,
-                    xi,
-                    v,
-                    [(lambda s, v: s, True), (lambda s, v: v, False)],
-                    rtol,
-                    atol,
-                )
-                losses += lo
-                t += dt
-                t_contact += dt
-                nfev += n
-                stuck = i == 1
+                ends = [(lambda s, v: s, True), (lambda s, v: v, False)]
+                s, v, stuck = run("coast", -xi, v, xi, v, ends, in_contact=True)
     if not stuck and c["bridge"]:
         if v <= floor:
             stuck = True
         else:
-            s, v, lo, dt, i, n = _run(
-                "withdrawal",
-                c,
-                0.0,
-                v,
-                c["s_c"],
-                v_in,
-                [(lambda s, v: s - c["s_c"], True), (lambda s, v: v - floor, False)],
-                rtol,
-                atol,
-            )
-            losses += lo
-            t += dt
-            nfev += n
-            stuck = i == 1
+            ends = [(lambda s, v: s - c["s_c"], True), (lambda s, v: v - floor, False)]
+            s, v, stuck = run("withdrawal", 0.0, v, c["s_c"], v_in, ends)
     if not stuck:
         s = c["s_c"] if c["bridge"] else 0.0
     E_in = 0.5 * c["ms"] * v_in**2 + c["weight"] * c["h_film"]
@@ -215,8 +178,8 @@ def impact_reference(
         loss_cap=losses[1],
         loss_visc=losses[2],
         loss_air=losses[3],
-        t_contact=t_contact,
-        t_end=t,
+        t_contact=tally["t_contact"],
+        t_end=tally["t"],
         stuck=stuck,
-        nfev=nfev,
+        nfev=tally["nfev"],
     )
