@@ -1,10 +1,12 @@
 """Throughput of `jit(vmap(impact))` against scipy's solve_ivp, impact by impact.
 
 Both integrate the same physics (impactsim.reference is an independent numpy/scipy model)
-at the same tolerances, with events, for random impact speeds and bridge volumes. Reported
-as ratios measured in the same run (the machines are shared and noisy):
+at the same tolerances, with events, for random impact speeds and bridge volumes. The
+machines are shared and their speed drifts by 2x within minutes, so the two are timed in
+alternating rounds (one JAX batch, then a slice of the scipy loop), and the table gives the
+median of the per-round ratios with their range:
 
-    python benchmarks/bench_impact.py [--n 10000] [--n-scipy 200] [--devices 2]
+    python benchmarks/bench_impact.py [--n 10000] [--n-scipy 200] [--rounds 5] [--devices 2]
 
 `--devices D` also times the batch split over D forced host devices (one per core); it
 must be set before JAX starts, so the script re-executes itself with XLA_FLAGS for it.
@@ -36,7 +38,26 @@ def _draws(n, seed=0):
     return rng.uniform(0.05, 2.0, n), rng.uniform(0.0, 0.5, n)
 
 
-def measure_jax(n: int, devices: int) -> dict:
+def _scipy_cases(n: int):
+    import impactsim as im
+    from impactsim.reference import impact_reference
+
+    params = im.Params()
+    alpha = float(params.alpha)  # the same inversion, computed once
+    v_in, Vt = _draws(n, seed=1)
+    cases = [(params.replace(Vt=float(vt)), float(v)) for v, vt in zip(v_in, Vt)]
+    impact_reference(*cases[0], alpha=alpha)  # warm imports
+
+    def run(chunk):
+        start = time.perf_counter()
+        for p, v in chunk:
+            impact_reference(p, v, alpha=alpha)
+        return (time.perf_counter() - start) / len(chunk)
+
+    return cases, run
+
+
+def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -59,8 +80,16 @@ def measure_jax(n: int, devices: int) -> dict:
     start = time.perf_counter()
     result = jax.block_until_ready(batched(Vt, v_in))
     out["compile_s"] = time.perf_counter() - start
-    out["batch_s"] = _time(lambda: jax.block_until_ready(batched(Vt, v_in)), 3)
-    out["per_impact_s"] = out["batch_s"] / n
+    # alternate: one batch, then a slice of the scipy loop; the ratio of each pair
+    cases, run_scipy = _scipy_cases(n_scipy)
+    per_round = len(cases) // rounds
+    jax_s, scipy_s = [], []
+    for r in range(rounds):
+        jax_s.append(_time(lambda: jax.block_until_ready(batched(Vt, v_in)), 1) / n)
+        scipy_s.append(run_scipy(cases[r * per_round : (r + 1) * per_round]))
+    out["per_impact_s"] = float(np.median(jax_s))
+    out["scipy_per_impact_s"] = float(np.median(scipy_s))
+    out["ratios"] = [s / j for s, j in zip(scipy_s, jax_s)]
     out["stuck"] = int(result.stuck.sum())
     out["max_ledger"] = float(jnp.max(jnp.abs(result.ledger_residual)))
     if devices == 1:
@@ -82,31 +111,16 @@ def measure_jax(n: int, devices: int) -> dict:
     return out
 
 
-def measure_scipy(n: int) -> dict:
-    import impactsim as im
-    from impactsim.reference import impact_reference
-
-    params = im.Params()
-    alpha = float(params.alpha)  # the same inversion, computed once
-    v_in, Vt = _draws(n, seed=1)
-    cases = [(params.replace(Vt=float(vt)), float(v)) for v, vt in zip(v_in, Vt)]
-    impact_reference(*cases[0], alpha=alpha)  # warm imports
-    start = time.perf_counter()
-    for p, v in cases:
-        impact_reference(p, v, alpha=alpha)
-    total = time.perf_counter() - start
-    return {"per_impact_s": total / n, "n": n}
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=10_000, help="impacts in the JAX batch")
     parser.add_argument("--n-scipy", type=int, default=200, help="impacts through scipy")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
     parser.add_argument("--devices", type=int, default=2, help="also time on D host devices")
     parser.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        print(json.dumps(measure_jax(args.n, args.child)))
+        print(json.dumps(measure_jax(args.n, args.child, args.n_scipy, args.rounds)))
         return
 
     runs = {}
@@ -116,24 +130,31 @@ def main(argv=None):
             flag = f"--xla_force_host_platform_device_count={devices}"
             env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + flag).strip()
         proc = subprocess.run(
-            [sys.executable, __file__, "--n", str(args.n), "--child", str(devices)],
+            [
+                sys.executable,
+                __file__,
+                *("--n", str(args.n), "--n-scipy", str(args.n_scipy)),
+                *("--rounds", str(args.rounds), "--child", str(devices)),
+            ],
             env=env,
             capture_output=True,
             text=True,
             check=True,
         )
         runs[devices] = json.loads(proc.stdout.strip().splitlines()[-1])
-    scipy = measure_scipy(args.n_scipy)
 
     print(f"impacts: {args.n} (JAX batch), {args.n_scipy} (scipy loop); v_in in [0.05, 2] m/s,")
-    print("Vt in [0, 0.5], defaults otherwise; rtol = atol = 1e-10 in both\n")
-    print(f"{'method':<34}{'per impact':>14}{'ratio':>10}")
-    base = scipy["per_impact_s"]
-    print(f"{'scipy solve_ivp DOP853 (loop)':<34}{base * 1e6:>11.1f} us{1.0:>10.1f}")
+    print("Vt in [0, 0.5], defaults otherwise; rtol = atol = 1e-10 in both;")
+    print(f"{args.rounds} alternating rounds per row: medians, and the range of the ratios\n")
+    print(f"{'method':<34}{'per impact':>12}{'scipy same run':>16}{'ratio':>8}{'range':>14}")
     for devices, run in runs.items():
         label = f"jit(vmap(impact)), {devices} device" + ("s" if devices > 1 else "")
-        per = run["per_impact_s"]
-        print(f"{label:<34}{per * 1e6:>11.1f} us{base / per:>10.0f}")
+        ratios = run["ratios"]
+        print(
+            f"{label:<34}{run['per_impact_s'] * 1e6:>9.1f} us"
+            f"{run['scipy_per_impact_s'] * 1e6:>13.0f} us{np.median(ratios):>8.0f}"
+            f"{min(ratios):>7.0f}-{max(ratios):<6.0f}"
+        )
     one = runs[1]
     print(f"\njit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
     print(

@@ -151,17 +151,40 @@ class QuarticClock(eqx.Module):
     steps and needs ~20 extra); in sigma it is smooth, since t ~ sigma^4 / c near touch.
     Later t ~ sigma, so the rest of the contact is not compressed into a short sigma range
     (t = sigma^4 took ~15% more steps, and more near eps = 1).
+
+    The extra state component is sigma itself.
     """
 
     c: float = eqx.field(static=True, default=0.3)
 
-    def time(self, sigma):
+    def time(self, sigma, extra):
         return sigma**4 / (self.c + sigma**3)
 
-    def rate(self, sigma):
-        """dt / d sigma."""
-        cube = sigma**3
-        return cube * (4 * self.c + cube) / (self.c + cube) ** 2
+    def rates(self, y, args):
+        """(dt / d sigma, d extra / d sigma)."""
+        cube = y[-1] ** 3
+        return cube * (4 * self.c + cube) / (self.c + cube) ** 2, 1.0
+
+
+class GapClock(eqx.Module):
+    """Integrate in tau with dt / d tau = (s + delta) / L (a Sundman transformation).
+
+    Why: lubrication, -6 pi eta Rs^2 v / (s + delta), has no scale but the distance to
+    the plate, so in t the solution is self-similar in s + delta and the controller can
+    only grow the step by a constant factor (~25 steps from s ~ delta to s_c). In tau one
+    step covers a fixed fraction of s + delta. Unlike the gap itself as independent
+    variable, this stays regular where the grain turns (v = 0).
+
+    The extra state component is the scaled time t.
+    """
+
+    def time(self, tau, extra):
+        return extra
+
+    def rates(self, y, args):
+        coef, scales = args[0], args[1]
+        rate = jnp.maximum(y[0], 0.0) + coef.delta / scales.L
+        return rate, rate
 
 
 class Phase(eqx.Module):
@@ -176,15 +199,15 @@ class Phase(eqx.Module):
     law: ForceLaw = eqx.field(static=True)
     conditions: tuple[EventCondition, ...] = eqx.field(static=True)
     directions: tuple[bool, ...] = eqx.field(static=True)
-    clock: QuarticClock | None = eqx.field(static=True, default=None)
+    clock: QuarticClock | GapClock | None = eqx.field(static=True, default=None)
     h0: float = eqx.field(static=True, default=1e-3)
 
 
-def _scaled_field(law, clock: QuarticClock | None = None):
-    """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2)[, sigma]).
+def _scaled_field(law, clock: QuarticClock | GapClock | None = None):
+    """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2)[, extra]).
 
-    With a `clock` the independent variable is sigma, carried as the last component
-    (d sigma / d sigma = 1) so that the field stays autonomous.
+    With a `clock` the independent variable is the clock's, and the clock carries one extra
+    component (sigma or t) so that the field stays autonomous.
     """
 
     def field(y, args):
@@ -194,7 +217,8 @@ def _scaled_field(law, clock: QuarticClock | None = None):
         rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
         if clock is None:
             return rates
-        return jnp.concatenate([clock.rate(y[-1]) * rates, jnp.ones((1,), y.dtype)])
+        dt_dsigma, d_extra = clock.rates(y, args)
+        return jnp.concatenate([dt_dsigma * rates, jnp.reshape(d_extra, (1,)).astype(y.dtype)])
 
     return field
 
@@ -306,7 +330,7 @@ def run_phase(
         s=y[0] * L,
         v=y[1] * V,
         losses=y[2:6] * scales.E,
-        duration=(t if phase.clock is None else phase.clock.time(t)) * L / V,
+        duration=(t if phase.clock is None else phase.clock.time(t, y[-1])) * L / V,
         fired=tuple(fired),
         num_steps=steps,
         ok=ok,
@@ -347,6 +371,8 @@ APPROACH = Phase(
     approach_law,
     (gap, downward_speed_above_floor),  # touch; caught in the film
     (False, False),
+    clock=GapClock(),
+    h0=0.05,
 )
 CONTACT_CLAMPED = Phase(
     "contact",
@@ -354,7 +380,6 @@ CONTACT_CLAMPED = Phase(
     (clamp_release, speed),  # force reaches zero; pulled back before letting go
     (False, False),
     clock=QuarticClock(),
-    h0=0.2,
 )
 CONTACT_UNCLAMPED = Phase(
     "contact",
@@ -362,7 +387,6 @@ CONTACT_UNCLAMPED = Phase(
     (gap, speed),  # overlap closes; pulled back before letting go
     (True, False),
     clock=QuarticClock(),
-    h0=0.2,
 )
 COAST = Phase(
     "coast",
@@ -375,4 +399,6 @@ WITHDRAWAL = Phase(
     withdrawal_law,
     (gap_to_rupture, speed_above_floor),  # rupture; captured by the bridge
     (True, False),
+    clock=GapClock(),
+    h0=0.05,
 )
