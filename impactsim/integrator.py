@@ -193,6 +193,24 @@ def integrate_to_event(
 
     theta = jax.lax.stop_gradient(_illinois(interpolated_value, g_start, g_stop, hit))
 
+    # A condition can cross twice inside one step and show no sign change at its ends: a
+    # grain that rises just past the rupture gap and falls back turns (the speed event
+    # fires) above s_c. So check every other condition at the located point; one that has
+    # already crossed fired earlier, and is located on (0, theta) instead.
+    g_at = jax.lax.stop_gradient(values(_dense_output(y, h, ks, theta)))
+    earlier, any_earlier = _first(
+        [(index != i) & _crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
+    )
+    any_earlier = hit & any_earlier
+    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
+    theta_before = theta
+
+    def interpolated_earlier(fraction):
+        return values(_dense_output(y, h, ks, fraction * theta_before))[index]
+
+    fraction = _illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
+    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
+
     # Newton on the step map from the interpolant's root. The correction -g / g' carries
     # the implicit-function-theorem tangent (g' held fixed: second order at the root), and
     # so does the state, moved along the step map's own theta-derivative (the error of that
@@ -210,7 +228,7 @@ def integrate_to_event(
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
     y_final = jnp.where(hit, y_theta + correction * dy_dtheta, y)
     t_final = t + jnp.where(hit, (theta + correction) * h, 0.0)
-    fired_flags = [fired[i] & hit for i in range(n_events)]
+    fired_flags = [hit & (index == i) for i in range(n_events)]
     return t_final, y_final, fired_flags, steps, done
 
 

@@ -100,13 +100,24 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol):
         rtol=rtol,
         atol=atol,
         events=wrapped,
+        dense_output=True,
     )
     fired = [len(te) > 0 for te in sol.t_events]
     if not any(fired):
         raise RuntimeError(f"reference {phase}: no event ({sol.message})")
     i = fired.index(True)
-    y = sol.y_events[i][0]
-    return y[0] * L, y[1] * V, np.array(y[2:]) * E, sol.t_events[i][0] * T, i, sol.nfev
+    t_event, y = sol.t_events[i][0], sol.y_events[i][0]
+    # solve_ivp only sees sign changes at step ends: a grain that rises just past the first
+    # event's surface and turns within one step fires the capture event beyond it. The
+    # first event then happened earlier, where the (monotone) rise crossed it.
+    first, up = wrapped[0], events[0][1]
+    g0, g_event = first(0.0, sol.y[:, 0]), first(t_event, y)
+    if i == 1 and ((g0 <= 0 < g_event) if up else (g0 > 0 >= g_event)):
+        from scipy.optimize import brentq
+
+        t_event = brentq(lambda t: first(t, sol.sol(t)), 0.0, t_event, xtol=1e-15, rtol=1e-15)
+        y, i = sol.sol(t_event), 0
+    return y[0] * L, y[1] * V, np.array(y[2:]) * E, t_event * T, i, sol.nfev
 
 
 def impact_reference(
