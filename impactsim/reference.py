@@ -92,16 +92,20 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol):
 
         ev.terminal, ev.direction = True, (1 if direction else -1)
         wrapped.append(ev)
-    sol = solve_ivp(
-        rhs,
-        (0.0, 1e6),
-        [s0 / L, v0 / V, 0, 0, 0, 0],
-        method="DOP853",
-        rtol=rtol,
-        atol=atol,
-        events=wrapped,
-        dense_output=True,
-    )
+
+    def solve(dense_output=False):
+        return solve_ivp(
+            rhs,
+            (0.0, 1e6),
+            [s0 / L, v0 / V, 0, 0, 0, 0],
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+            events=wrapped,
+            dense_output=dense_output,
+        )
+
+    sol = solve()
     fired = [len(te) > 0 for te in sol.t_events]
     if not any(fired):
         raise RuntimeError(f"reference {phase}: no event ({sol.message})")
@@ -115,6 +119,7 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol):
     if i == 1 and ((g0 <= 0 < g_event) if up else (g0 > 0 >= g_event)):
         from scipy.optimize import brentq
 
+        sol = solve(dense_output=True)  # the same steps, now with their interpolants
         t_event = brentq(lambda t: first(t, sol.sol(t)), 0.0, t_event, xtol=1e-15, rtol=1e-15)
         y, i = sol.sol(t_event), 0
     return y[0] * L, y[1] * V, np.array(y[2:]) * E, t_event * T, i, sol.nfev
