@@ -263,7 +263,7 @@ def impact(
     *,
     rtol: float = 1e-10,
     atol: float = 1e-10,
-    max_steps: int = 4096,
+    max_steps: int = 16384,
     backend: str = "rk",
 ) -> ImpactResult:
     """Simulate one impact of speed `v_in` onto the wetted plate (or a second grain).
@@ -279,7 +279,10 @@ def impact(
     - `v_in`: impact speed [m/s], > 0 (downwards).
     - `rtol`, `atol`: solver tolerances on the scaled state (lengths in units of the phase's
       natural length, speeds of v_in); the defaults give ~1e-9 relative accuracy.
-    - `max_steps`: step budget per phase.
+    - `max_steps`: step budget per phase. Overdamped creep through a thick viscous film
+      is stiff for an explicit solver and can take thousands of steps (4857 for a 0.3 mm
+      grain through 45 um of 50 mPa s); under `vmap` a batch runs as long as its slowest
+      member needs.
     - `backend`: `"rk"`, the fused Dopri8 integrator (fast under `vmap`), or `"diffrax"`,
       the same phases through `diffrax.diffeqsolve` (a second integrator to check against).
 

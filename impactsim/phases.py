@@ -150,12 +150,13 @@ class QuarticClock(eqx.Module):
     solution is a series in t^(1/4). In t it is singular (the controller starts with tiny
     steps and needs ~20 extra); in sigma it is smooth, since t ~ sigma^4 / c near touch.
     Later t ~ sigma, so the rest of the contact is not compressed into a short sigma range
-    (t = sigma^4 took ~15% more steps, and more near eps = 1).
+    (t = sigma^4 took ~15% more steps, and more near eps = 1; c = 1 took the fewest of
+    0.03, 0.1, 0.3, 1 on the benchmark batch).
 
     The extra state component is sigma itself.
     """
 
-    c: float = eqx.field(static=True, default=0.3)
+    c: float = eqx.field(static=True, default=1.0)
 
     def time(self, sigma, extra):
         return sigma**4 / (self.c + sigma**3)
@@ -393,6 +394,7 @@ COAST = Phase(
     coast_law,
     (gap, speed),  # leaves the overlap; pulled back before leaving
     (True, False),
+    h0=0.3,
 )
 WITHDRAWAL = Phase(
     "withdrawal",
