@@ -298,14 +298,10 @@ def run_phase(
     field = _scaled_field(phase.law, phase.clock)
     conditions = [_scaled_condition(c) for c in phase.conditions]
     args = (coef, scales, v_floor)
+    problem = (field, y0, args, conditions, phase.directions, skip)
     if backend == "rk":
         t, y, fired, steps, ok = integrate_to_event(
-            field,
-            y0,
-            args,
-            conditions,
-            phase.directions,
-            skip,
+            *problem,
             rtol=rtol,
             atol=atol,
             max_steps=max_steps,
@@ -313,18 +309,7 @@ def run_phase(
             t_max=t1,  # sigma >= t: a budget in t is one in sigma
         )
     elif backend == "diffrax":
-        t, y, fired, steps, ok = _solve_diffrax(
-            field,
-            y0,
-            args,
-            conditions,
-            phase.directions,
-            skip,
-            rtol,
-            atol,
-            max_steps,
-            t1,
-        )
+        t, y, fired, steps, ok = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
     else:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     return PhaseEnd(
