@@ -91,6 +91,8 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     out["scipy_per_impact_s"] = float(np.median(scipy_s))
     out["ratios"] = [s / j for s, j in zip(scipy_s, jax_s)]
     out["stuck"] = int(result.stuck.sum())
+    out["steps_mean"] = float(result.num_steps.mean())
+    out["steps_max"] = int(result.num_steps.max())
     out["max_ledger"] = float(jnp.max(jnp.abs(result.ledger_residual)))
     if devices == 1:
         # forward-mode Jacobian of every output w.r.t. every float field, per impact
@@ -162,6 +164,9 @@ def main(argv=None):
         f"pass: {one['jacfwd_over_forward']:.1f}x"
     )
     print(f"captured in the batch: {one['stuck']}; max |ledger residual|: {one['max_ledger']:.1e}")
+    print(
+        f"solver steps per impact, all phases: mean {one['steps_mean']:.1f}, max {one['steps_max']}"
+    )
 
 
 if __name__ == "__main__":

@@ -106,7 +106,6 @@ def integrate_to_event(
     max_steps: int,
     h0: float = 1e-3,
     t_max: float = 1e6,
-    differentiable: bool = True,
 ) -> tuple[Float[Array, ""], Float[Array, " n"], list[Bool[Array, ""]], Int[Array, ""], Bool]:
     """Integrate y' = rhs(y) from t = 0 until one of `conditions` crosses zero.
 
@@ -119,8 +118,6 @@ def integrate_to_event(
     - `skip`: end before the first step (a masked batch member).
     - `rtol`, `atol`: tolerances of the RMS error norm; `max_steps`: accepted plus
       rejected steps allowed; `h0`: first trial step; `t_max`: time budget.
-    - `differentiable`: False skips the derivative bookkeeping (the primal pass of a
-      custom JVP, whose tangents are computed separately).
 
     **Returns:**
 
@@ -168,13 +165,14 @@ def integrate_to_event(
 
     n_events = len(conditions)
     k0 = rhs(y0, args)
+    g0 = values(y0)
     init = (
         jnp.zeros((), y0.dtype),
         y0,
         k0,
         jnp.asarray(h0, y0.dtype),
-        values(y0),
-        values(y0),
+        g0,
+        g0,
         jnp.zeros((), jnp.int32),
         skip,
         jnp.zeros((n_events,), bool),

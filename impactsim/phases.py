@@ -150,8 +150,8 @@ class QuarticClock(eqx.Module):
     solution is a series in t^(1/4). In t it is singular (the controller starts with tiny
     steps and needs ~20 extra); in sigma it is smooth, since t ~ sigma^4 / c near touch.
     Later t ~ sigma, so the rest of the contact is not compressed into a short sigma range
-    (t = sigma^4 took ~15% more steps, and more near eps = 1; c = 1 took the fewest of
-    0.03, 0.1, 0.3, 1 on the benchmark batch).
+    (t = sigma^4 took ~15% more steps, and more near eps = 1; of c = 0.1, 0.3 and 1, c = 1
+    took the fewest on the benchmark batch).
 
     The extra state component is sigma itself.
     """
