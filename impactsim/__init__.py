@@ -6,12 +6,25 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from . import closed_forms, forces  # noqa: E402
+from .drop import DropResult, drop, return_map  # noqa: E402
 from .impact import ImpactResult, impact  # noqa: E402
 from .params import Params  # noqa: E402
 from .restitution import alpha_closed_form, alpha_from_eps, restitution_of_alpha  # noqa: E402
+from .returnmap import ReturnMap  # noqa: E402
+from .tracking import apex_energies, fit_flights, from_bounce_times  # noqa: E402
+from .trajectory import Trajectory, trajectory  # noqa: E402
 
 __all__ = [
+    "DropResult",
     "ImpactResult",
+    "ReturnMap",
+    "Trajectory",
+    "apex_energies",
+    "fit_flights",
+    "from_bounce_times",
+    "trajectory",
+    "drop",
+    "return_map",
     "Params",
     "closed_forms",
     "forces",

@@ -1,4 +1,5 @@
-"""Command line: `impactsim reproduce`, `impactsim impact --v-in 0.6 --set eps=0.8`."""
+"""Command line: `impactsim reproduce`, `impactsim impact --v-in 0.6 --set eps=0.8`,
+`impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ import math
 import sys
 
 from . import closed_forms
+from .drop import drop
 from .impact import impact
 from .params import FIELD_RANGES, Params
-from .report import channel_table
+from .report import channel_table, drop_table
 
 
 def _parse_sets(items: list[str]) -> dict:
@@ -58,10 +60,10 @@ def cmd_reproduce(args) -> None:
     print(channel_table(impact(params, 0.6), "1. One impact at 0.6 m/s (physics.md section 8)"))
     print()
     title = (
-        f"2. The first impact of a drop from {H0 * 100:g} cm: v_in = sqrt(2 g H0) = "
-        f"{v_drop:.4f} m/s\n   (free fall without air: drops with flights come with issue 3)"
+        f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
+        f"{v_drop:.4f} m/s)"
     )
-    print(channel_table(impact(params, v_drop), title))
+    print(drop_table(drop(params, H0, args.bounces), title))
     print("\nClosed forms (physics.md section 5) for these parameters:")
     rows = [
         ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
@@ -74,6 +76,70 @@ def cmd_reproduce(args) -> None:
     ]
     for label, value in rows:
         print(f"  {label:<38}{float(value) * 1e6:>10.4f} uJ")
+
+
+def cmd_drop(args) -> None:
+    params = _params(args)
+    try:
+        result = drop(params, args.height, args.bounces)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    title = f"A drop from {args.height * 100:g} cm, {args.bounces} bounces at most"
+    print(drop_table(result, title))
+    if args.plot:
+        _plot_drop(params, args, result)
+
+
+def _plot_drop(params, args, result) -> None:
+    from pathlib import Path
+
+    import numpy as np
+
+    from . import plots
+    from .drop import return_map
+    from .trajectory import trajectory
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    traj = trajectory(params, args.height, args.bounces)
+    plots.plot_trajectory(traj, out / "trajectory.png")
+    E = np.asarray(result.E)
+    n = int(result.num_impacts)
+    E_n, E_next = E[:n], E[1 : n + 1]
+    keep = E_next > 0
+    grid = np.linspace(E_n.min() * 0.5, E[0] * 1.05, 60)
+    model = (grid, np.asarray(return_map(params, grid)))
+    plots.plot_return_map(
+        E_n[keep],
+        E_next[keep],
+        model=model,
+        path=out / "return_map.png",
+        title="return map of the drop (simulated)",
+    )
+    print(f"wrote {out / 'trajectory.png'} and {out / 'return_map.png'}")
+
+
+def cmd_track(args) -> None:
+    from .returnmap import ReturnMap
+    from .tracking import consecutive_apex_energies, read_track_csv
+
+    params = _params(args)
+    try:
+        t, s = read_track_csv(args.trajectory)
+        E, sigma = consecutive_apex_energies(t, s, params)
+        comment = (
+            f"apex energies tracked by impactsim track from {args.trajectory} "
+            f"(m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2, "
+            f"s_c = {float(params.s_c):.6g} m)"
+        )
+        data = ReturnMap.from_apex_energies(E, sigma, comment=comment)
+    except (ValueError, OSError) as error:
+        raise SystemExit(f"error: {error}") from None
+    data.write_csv(args.out)
+    print(f"{len(E)} apexes, {len(data)} return-map points -> {args.out}")
+    print(f"  {'n':>3}{'E_n [uJ]':>14}{'sigma [uJ]':>12}")
+    for n, (e, sig) in enumerate(zip(E, sigma)):
+        print(f"  {n:>3}{e * 1e6:>14.6f}{sig * 1e6:>12.6f}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -94,7 +160,20 @@ def main(argv: list[str] | None = None) -> None:
     p_impact.set_defaults(func=cmd_impact)
     p_repro = sub.add_parser("reproduce", parents=[common], help="the paper's experiment")
     p_repro.add_argument("--height", type=float, default=0.02, help="release height [m]")
+    p_repro.add_argument("--bounces", type=int, default=12, help="impacts at most")
     p_repro.set_defaults(func=cmd_reproduce)
+    p_drop = sub.add_parser("drop", parents=[common], help="a drop: apex energies, losses")
+    p_drop.add_argument("--height", type=float, default=0.02, help="release gap [m]")
+    p_drop.add_argument("--bounces", type=int, default=12, help="impacts at most")
+    p_drop.add_argument("--plot", action="store_true", help="write trajectory and return map")
+    p_drop.add_argument("--out", default=".", help="folder for the figures")
+    p_drop.set_defaults(func=cmd_drop)
+    p_track = sub.add_parser(
+        "track", parents=[common], help="a tracked record t,s -> a return-map CSV"
+    )
+    p_track.add_argument("trajectory", help="CSV with the header t,s (seconds, metres)")
+    p_track.add_argument("--out", default="return_map.csv", help="return-map CSV to write")
+    p_track.set_defaults(func=cmd_track)
     args = parser.parse_args(argv)
     args.func(args)
 

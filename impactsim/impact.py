@@ -31,6 +31,8 @@ from .phases import (
     run_phase,
 )
 
+# The phases in the order of `impact_with_segments` (the coast is inactive without the clamp).
+SEGMENT_PHASES = (APPROACH, CONTACT_CLAMPED, COAST, WITHDRAWAL)
 V_FLOOR = 1e-6  # capture speed, relative to v_in (physics.md section 3)
 CHANNELS = ("dry", "cap", "visc", "air")
 
@@ -94,8 +96,12 @@ def _masked(end: PhaseEnd, active):
     )
 
 
-def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend) -> dict:
-    """The impact as a dict of float scalars (the differentiable core)."""
+def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segments=False):
+    """The impact as a dict of float scalars (the differentiable core).
+
+    With `segments`, also the start (time, s, v), units and duration of every phase, in the
+    order of `SEGMENT_PHASES` (what `trajectory` needs to sample positions inside it).
+    """
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
@@ -233,7 +239,60 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend) -> dict
         ~finite,
         "impact: non-finite result (please report this parameter set)",
     )
-    return out
+    if not segments:
+        return out
+    t_touch = jnp.where(has_film, approach.duration, 0.0)
+    t_release = t_touch + contact.duration
+    coast_time = jnp.where(in_coast, coast.duration, 0.0) if coast is not None else 0.0
+    zero = jnp.zeros_like(v_in)
+    rows = [  # (start, s0, v0, L, V, duration, active)
+        (zero, film, -v_in, film, v_in, approach.duration, has_film),
+        (t_touch, zero, v_touch, overlap_unit, speed_touch, contact.duration, in_contact),
+        (
+            t_release,
+            jnp.minimum(contact.s, 0.0),
+            contact.v,
+            jnp.where(xi_end > 0, xi_end, overlap_unit),
+            speed_touch,
+            coast_time,
+            in_coast,
+        ),
+        (
+            t_release + coast_time,
+            zero,
+            v_left,
+            jnp.where(bridge, coef.s_c, params.R),
+            v_in,
+            withdrawal.duration,
+            in_withdrawal,
+        ),
+    ]
+    keys = ("start", "s0", "v0", "L", "V", "duration", "active")
+    seg = {k: jnp.stack([jnp.asarray(r[i], jnp.float64) for r in rows]) for i, k in enumerate(keys)}
+    return out, seg
+
+
+def _result(v_in, out: dict) -> ImpactResult:
+    out = dict(out)
+    return ImpactResult(
+        v_in=v_in,
+        stuck=out.pop("stuck") > 0.5,
+        num_steps=jnp.round(out.pop("num_steps")).astype(jnp.int32),
+        **out,
+    )
+
+
+def impact_with_segments(
+    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384
+) -> tuple[ImpactResult, dict]:
+    """An impact and its phases as segments (arrays over `SEGMENT_PHASES`): start time,
+    initial gap and speed, length and speed units, duration, and whether the phase ran.
+
+    For sampling positions inside an impact (`trajectory`): traceable, but without the
+    custom JVP of `impact`, so use `impact` for derivatives.
+    """
+    out, seg = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", segments=True)
+    return _result(v_in, out), seg
 
 
 @eqx.filter_jit
@@ -248,13 +307,7 @@ def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int, 
         dynamic, v = x
         return _impact_floats(eqx.combine(dynamic, static), v, rtol, atol, max_steps, backend)
 
-    out = jacobian_jvp(floats)((dynamic, v_in))
-    return ImpactResult(
-        v_in=v_in,
-        stuck=out.pop("stuck") > 0.5,
-        num_steps=jnp.round(out.pop("num_steps")).astype(jnp.int32),
-        **out,
-    )
+    return _result(v_in, jacobian_jvp(floats)((dynamic, v_in)))
 
 
 def impact(

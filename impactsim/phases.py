@@ -64,6 +64,28 @@ class Coefficients(eqx.Module):
             drag=params.drag,
         )
 
+    @classmethod
+    def for_flight(cls, params: Params) -> Coefficients:
+        """Gravity and air only (a free flight): the contact and liquid terms are zero."""
+        zero = jnp.zeros_like(params.R)
+        return cls(
+            ms=params.ms,
+            weight=params.m * params.g_eff,
+            k=zero,
+            c_damp=zero,
+            F0=zero,
+            Rb=params.Rb,
+            Vw=zero + 1.0,
+            s_c=zero,
+            eta=zero,
+            Rs=params.Rs,
+            delta=zero + 1.0,
+            R=params.R,
+            eta_air=params.eta_air_eff,
+            rho_air=params.rho_air,
+            drag=params.drag,
+        )
+
     def air(self, v):
         return forces.air_drag(v, self.eta_air, self.R, self.rho_air, self.drag)
 
@@ -105,6 +127,12 @@ def withdrawal_law(s, v, c: Coefficients):
     f_visc, f_air = c.lubrication(s, v), c.air(v)
     power = jnp.stack([0.0 * v, -f_cap * v, -f_visc * v, -f_air * v])
     return f_cap + f_visc + f_air - c.weight, power
+
+
+def flight_law(s, v, c: Coefficients):
+    """Free flight between impacts: gravity and air (the bridge has ruptured)."""
+    f_air = c.air(v)
+    return f_air - c.weight, jnp.stack([0.0 * v, 0.0 * v, 0.0 * v, -f_air * v])
 
 
 class Scales(eqx.Module):
@@ -389,3 +417,7 @@ WITHDRAWAL = Phase(
     clock=GapClock(),
     h0=0.05,
 )
+# Flights between impacts (drops): gravity and air only, translation invariant in s, so
+# each starts at s = 0 (rise, from rupture) or s = H (fall, to the next approach).
+RISE = Phase("rise", flight_law, (speed,), (False,), h0=0.5)  # apex
+FALL = Phase("fall", flight_law, (gap,), (False,), h0=0.5)  # arrival

@@ -35,3 +35,35 @@ def channel_table(result: ImpactResult, title: str = "") -> str:
         f"  ledger residual (E_in - E_out - losses) / E_in = {float(result.ledger_residual):.1e}"
     )
     return "\n".join(lines)
+
+
+def drop_table(result, title: str = "") -> str:
+    """A drop bounce by bounce: apex energy, impact speeds and the losses of each bounce
+    (apex n to apex n + 1; air includes the flights), in uJ."""
+    lines = [title] if title else []
+    losses = {name: value for name, value in result.loss_per_bounce.items()}
+    header = (
+        f"  {'n':>3}{'t_impact [s]':>14}{'E_n [uJ]':>12}{'v_in [m/s]':>12}{'v_out [m/s]':>13}"
+        + "".join(f"{name + ' [uJ]':>12}" for name in CHANNELS)
+        + f"{'E_n+1 [uJ]':>12}"
+    )
+    lines.append(header)
+    E = result.E
+    for n in range(len(result.stuck)):
+        if not bool(result.happened[n]):
+            break
+        row = (
+            f"  {n:>3}{float(result.t_impact[n]):>14.6f}{float(E[n]) * 1e6:>12.5f}"
+            f"{float(result.impacts.v_in[n]):>12.5f}{float(result.impacts.v_out[n]):>13.5f}"
+            + "".join(f"{float(losses[name][n]) * 1e6:>12.5f}" for name in CHANNELS)
+            + f"{float(E[n + 1]) * 1e6:>12.5f}"
+        )
+        lines.append(row + ("  CAPTURED" if bool(result.stuck[n]) else ""))
+    n_imp = int(result.num_impacts)
+    if bool(result.captured):
+        lines.append(f"  captured at impact {n_imp - 1} (t = {float(result.t_apex[-1]):.6f} s)")
+    else:
+        lines.append(f"  still bouncing after {n_imp} impacts")
+    residual = float(abs(result.ledger_residual).max())
+    lines.append(f"  max ledger residual per bounce (E_n - E_n+1 - losses) / E_n = {residual:.1e}")
+    return "\n".join(lines)

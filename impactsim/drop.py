@@ -1,0 +1,263 @@
+"""A drop, bounce after bounce, and the return map E_{n+1}(E_n) (physics.md section 4).
+
+One bounce: fall from the apex to where liquid is first felt (s = h_film), impact, rise from
+rupture (s = s_c) to the next apex. The bounce energy is the mechanical energy at the apex,
+E = m g s_apex (potential zero at contact). A drop is a `lax.scan` of bounces with a mask
+after capture; `return_map` is the same bounce from a given apex energy, so the two agree.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from .flight import METHODS, fall, rise
+from .impact import ImpactResult, impact, impact_with_segments
+from .params import Params, check_traced
+
+
+class DropResult(eqx.Module):
+    """A drop from rest at gap `H0`, `bounces` impacts at most.
+
+    **Fields:**
+
+    - `E`: apex energies m g s_apex, shape `(bounces + 1,)`; `E[0] = m g H0`, entries
+      after a capture are 0 [J].
+    - `t_apex`: times of the apexes (`t_apex[0] = 0`, the release) [s].
+    - `t_impact`: times at which impact n starts (liquid first felt) [s].
+    - `impacts`: the `ImpactResult` of every impact, stacked (zeros where no impact happened).
+    - `happened`: impact n took place (the grain was still free before it).
+    - `stuck`: impact n captured the grain (also True when an apex fell short of the film).
+    - `loss_air_fall`, `loss_air_rise`: air drag work of the fall before impact n and of
+      the rise after it [J].
+    - `num_impacts`: how many impacts took place; `captured`: the drop ended in capture.
+
+    After a capture, times stay at the capture.
+    """
+
+    E: Float[Array, "*batch bounces_plus_1"]
+    t_apex: Float[Array, "*batch bounces_plus_1"]
+    t_impact: Float[Array, "*batch bounces"]
+    impacts: ImpactResult
+    happened: Bool[Array, "*batch bounces"]
+    stuck: Bool[Array, "*batch bounces"]
+    loss_air_fall: Float[Array, "*batch bounces"]
+    loss_air_rise: Float[Array, "*batch bounces"]
+
+    @property
+    def num_impacts(self) -> Int[Array, "*batch"]:
+        return jnp.sum(self.happened, axis=-1)
+
+    @property
+    def captured(self) -> Bool[Array, "*batch"]:
+        return jnp.any(self.stuck, axis=-1)
+
+    @property
+    def loss_per_bounce(self) -> dict[str, Float[Array, "*batch bounces"]]:
+        """Energy lost from apex n to apex n + 1, by channel (the flights' air included)."""
+        losses = self.impacts.losses()
+        losses["air"] = losses["air"] + self.loss_air_fall + self.loss_air_rise
+        return losses
+
+    @property
+    def ledger_residual(self) -> Float[Array, "*batch bounces"]:
+        """(E_n - E_{n+1} - losses) / E_n for each completed bounce (0 elsewhere)."""
+        lost = sum(self.loss_per_bounce.values())
+        E_n, E_next = self.E[..., :-1], self.E[..., 1:]
+        complete = self.happened & ~self.stuck
+        return jnp.where(complete, (E_n - E_next - lost) / jnp.where(E_n > 0, E_n, 1.0), 0.0)
+
+
+class _Options(eqx.Module):
+    rtol: float = eqx.field(static=True)
+    atol: float = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    flight: str = eqx.field(static=True)
+    segments: bool = eqx.field(static=True, default=False)  # also return impact phases
+
+
+def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
+    """From an apex at gap `apex` (if `alive`): fall, impact, rise to the next apex.
+
+    `v_spare` is a valid impact speed that stands in where the bounce does not happen, so
+    that masked members integrate an ordinary impact (never a degenerate one).
+    """
+    m, g = params.m, params.g
+    height = apex - params.h_film
+    falls = alive & (height > 0)
+    down = fall(params, jnp.where(falls, height, 1.0), method=opts.flight, skip=~falls)
+    v_in = jnp.where(falls, down.speed, v_spare)
+    solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps)
+    if opts.segments:
+        hit, segments = impact_with_segments(params, v_in, **solver)
+    else:
+        hit, segments = impact(params, v_in, **solver), None
+    bounced = falls & ~hit.stuck
+    up = rise(params, jnp.where(bounced, hit.v_out, v_spare), method=opts.flight, skip=~bounced)
+    next_apex = jnp.where(bounced, hit.s_end + up.height, 0.0)
+    zero = jnp.zeros_like(apex)
+    hit = jax.tree.map(lambda x: jnp.where(falls, x, jnp.zeros_like(x)), hit)
+    return dict(
+        E_next=m * g * next_apex,
+        apex=next_apex,
+        alive=bounced,
+        impact=hit,
+        happened=falls,
+        stuck=alive & ~bounced,
+        t_fall=jnp.where(falls, down.duration, zero),
+        t_rise=jnp.where(bounced, up.duration, zero),
+        loss_air_fall=jnp.where(falls, down.loss_air, zero),
+        loss_air_rise=jnp.where(bounced, up.loss_air, zero),
+        segments=segments,
+    )
+
+
+def _check_drop_params(params: Params):
+    if params.geometry != "sphere-plate":
+        raise ValueError("a drop needs geometry='sphere-plate' (two grains do not bounce apart)")
+    g = params.g
+    if not isinstance(g, jax.core.Tracer) and np.any(np.asarray(g) <= 0):
+        raise ValueError(f"a drop needs gravity: Params.g = {np.asarray(g)!r} must be > 0")
+
+
+def _check_height(params: Params, H0, name="H0"):
+    if isinstance(H0, jax.core.Tracer):
+        return
+    arr = np.asarray(H0, dtype=float)
+    h_film = params.h_film
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} = {arr!r} m must be finite")
+    if not isinstance(h_film, jax.core.Tracer) and np.any(arr <= np.asarray(h_film)):
+        raise ValueError(
+            f"{name} = {arr!r} m must be above the film (h_film = {np.asarray(h_film)!r} m)"
+        )
+
+
+def _check_options(rtol, atol, max_steps, flight_method, segments=False):
+    if flight_method not in METHODS:
+        raise ValueError(f"flight must be one of {METHODS}, got {flight_method!r}")
+    return _Options(rtol, atol, max_steps, flight_method, segments)
+
+
+@eqx.filter_jit
+def _drop_jit(params: Params, H0, bounces: int, opts: _Options) -> DropResult:
+    H0 = check_traced(params, H0)
+    H0 = eqx.error_if(H0, ~(jnp.isfinite(H0) & (H0 > params.h_film)), "drop: H0 <= h_film")
+    v_spare = jnp.sqrt(2.0 * params.g * (H0 - params.h_film))
+
+    def step(carry, _):
+        apex, alive, t = carry
+        out = _bounce(params, apex, alive, v_spare, opts)
+        t_impact = t + out["t_fall"]
+        t_next = t_impact + out["impact"].t_end + out["t_rise"]
+        out.update(t_impact=t_impact, t_apex=t_next)
+        return (out["apex"], out["alive"], t_next), out
+
+    init = (H0, jnp.ones((), bool), jnp.zeros_like(H0))
+    _, seq = jax.lax.scan(step, init, None, length=bounces)
+    m_g = params.m * params.g
+    result = DropResult(
+        E=jnp.concatenate([jnp.reshape(m_g * H0, (1,)), seq["E_next"]]),
+        t_apex=jnp.concatenate([jnp.zeros((1,)), seq["t_apex"]]),
+        t_impact=seq["t_impact"],
+        impacts=seq["impact"],
+        happened=seq["happened"],
+        stuck=seq["stuck"],
+        loss_air_fall=seq["loss_air_fall"],
+        loss_air_rise=seq["loss_air_rise"],
+    )
+    return (result, seq["segments"]) if opts.segments else result
+
+
+def drop(
+    params: Params,
+    H0: ArrayLike,
+    bounces: int,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_steps: int = 16384,
+    flight: str = "auto",
+) -> DropResult:
+    """Release the grain from rest at gap `H0` and let it bounce `bounces` times at most.
+
+    jit-able (with `bounces` fixed), vmap-able over `params` and `H0`, and differentiable
+    (forward and reverse mode) with respect to every float field and `H0`.
+
+    **Arguments:**
+
+    - `params`: a `Params` with geometry `"sphere-plate"` and g > 0.
+    - `H0`: release gap [m], above the film.
+    - `bounces`: the number of impacts to simulate (a static int; entries after a capture
+      are masked).
+    - `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`).
+    - `flight`: `"auto"` (closed-form flights for Stokes drag, integrated for
+      Schiller-Naumann), `"closed-form"` or `"integrated"`.
+
+    **Returns:**
+
+    A `DropResult`.
+    """
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
+    if not (isinstance(bounces, int | np.integer) and bounces > 0):
+        raise ValueError(f"bounces must be a positive int, got {bounces!r}")
+    _check_drop_params(params)
+    _check_height(params, H0)
+    opts = _check_options(rtol, atol, max_steps, flight)
+    return _drop_jit(params, jnp.asarray(H0, jnp.float64), int(bounces), opts)
+
+
+@eqx.filter_jit
+def _return_map_jit(params: Params, E_n, opts: _Options):
+    E_n = check_traced(params, E_n)
+    m_g = params.m * params.g
+    apex = E_n / m_g
+    falls = apex > params.h_film
+    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.h_film, 1.0))
+
+    def one(apex, v_spare):
+        return _bounce(params, apex, jnp.ones((), bool), v_spare, opts)["E_next"]
+
+    flat_apex, flat_spare = jnp.ravel(apex), jnp.ravel(v_spare)
+    if flat_apex.size == 1:
+        E_next = one(flat_apex[0], flat_spare[0])
+    else:
+        E_next = jax.vmap(one)(flat_apex, flat_spare)
+    return jnp.reshape(E_next, jnp.shape(E_n))
+
+
+def return_map(
+    params: Params,
+    E_n: ArrayLike,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_steps: int = 16384,
+    flight: str = "auto",
+) -> Float[Array, "*batch"]:
+    """The next apex energy E_{n+1} from an apex of energy `E_n` (0 where captured).
+
+    The same bounce as one step of `drop`: fall from s = E_n / (m g), impact, rise.
+    Vectorised over `E_n` (any shape), jit-able and differentiable.
+
+    **Arguments:**
+
+    - `params`: a `Params` with geometry `"sphere-plate"` and g > 0.
+    - `E_n`: apex energies [J], each above m g h_film.
+    - `rtol`, `atol`, `max_steps`, `flight`: as for `drop`.
+    """
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
+    _check_drop_params(params)
+    if not isinstance(E_n, jax.core.Tracer):
+        arr = np.asarray(E_n, dtype=float)
+        if not np.all(np.isfinite(arr) & (arr > 0)):
+            raise ValueError(f"E_n must be finite and > 0 J, got {arr!r}")
+        if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
+            _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
+    opts = _check_options(rtol, atol, max_steps, flight)
+    return _return_map_jit(params, jnp.asarray(E_n, jnp.float64), opts)

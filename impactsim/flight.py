@@ -1,0 +1,244 @@
+"""Free flights between impacts: gravity and air drag, no liquid (physics.md section 4).
+
+With Stokes drag, m dv/dt = -m g - b v, the flight has a closed form in the drag rate
+k = b / m (`stokes_path`, `rise`, `fall`); with Schiller-Naumann drag it is integrated by the
+same fused Dopri8 integrator as the impact phases (`method="integrated"` does that for
+Stokes too, so the two can be checked against each other).
+
+The closed forms are written through functions that stay accurate as k -> 0 (series below a
+threshold), so k = 0 (no air) is the ballistic flight and derivatives stay finite.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from .autodiff import jacobian_jvp
+from .params import Params
+from .phases import FALL, RISE, Coefficients, run_phase
+
+Scalar = Float[Array, "*batch"]
+METHODS = ("auto", "closed-form", "integrated")
+_SERIES_BELOW = 1e-2  # |x| below which the series replace the cancelling closed forms
+_FALL_NEWTON_ITERATIONS = 20
+
+
+def _series(x, coefficients):
+    total = 0.0 * x
+    for c in reversed(coefficients):
+        total = total * x + c
+    return total
+
+
+def _small(x, xp=jnp):
+    small = xp.abs(x) < _SERIES_BELOW
+    return small, xp.where(small, 1.0, x)  # a safe argument for the direct branch
+
+
+def phi1(x: ArrayLike, xp=jnp) -> Scalar:
+    """(1 - exp(-x)) / x, 1 at x = 0. `xp=numpy` evaluates it on the host."""
+    small, xs = _small(x, xp)
+    series = _series(x, [1.0, -1 / 2, 1 / 6, -1 / 24, 1 / 120, -1 / 720])
+    return xp.where(small, series, -xp.expm1(-xs) / xs)
+
+
+def phi2(x: ArrayLike, xp=jnp) -> Scalar:
+    """(x - 1 + exp(-x)) / x^2, 1/2 at x = 0. `xp=numpy` evaluates it on the host."""
+    small, xs = _small(x, xp)
+    series = _series(x, [1 / 2, -1 / 6, 1 / 24, -1 / 120, 1 / 720, -1 / 5040, 1 / 40320])
+    return xp.where(small, series, (xs + xp.expm1(-xs)) / xs**2)
+
+
+def _log1p_over(u):
+    """ln(1 + u) / u, 1 at u = 0."""
+    small, us = _small(u)
+    series = _series(u, [1.0, -1 / 2, 1 / 3, -1 / 4, 1 / 5, -1 / 6, 1 / 7])
+    return jnp.where(small, series, jnp.log1p(us) / us)
+
+
+def _log1p_remainder(u):
+    """(u - ln(1 + u)) / u^2, 1/2 at u = 0."""
+    small, us = _small(u)
+    series = _series(u, [1 / 2, -1 / 3, 1 / 4, -1 / 5, 1 / 6, -1 / 7, 1 / 8, -1 / 9])
+    return jnp.where(small, series, (us - jnp.log1p(us)) / us**2)
+
+
+def drag_rate(params: Params) -> Scalar:
+    """Stokes drag per unit mass, k = 6 pi eta_air R / m [1/s] (the flight's 1 / tau)."""
+    return 6.0 * jnp.pi * params.eta_air_eff * params.R / params.m
+
+
+def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike):
+    """Gap and speed at time `t` of a flight from gap `s0` and speed `v0` (Stokes drag).
+
+    s(t) = s0 + v0 t phi1(k t) - g t^2 phi2(k t), v(t) = v0 exp(-k t) - g t phi1(k t),
+    exact for linear drag, for either sign of t.
+
+    **Returns:**
+
+    `(s, v)` [m, m/s].
+    """
+    x = drag_rate(params) * t
+    g = params.g
+    s = s0 + v0 * t * phi1(x) - g * t**2 * phi2(x)
+    v = v0 * jnp.exp(-x) - g * t * phi1(x)
+    return s, v
+
+
+class FlightEnd(eqx.Module):
+    """One half-flight: a rise from rupture to the apex, or a fall from the apex.
+
+    **Fields:**
+
+    - `height`: the height gained (rise) or fallen (fall) [m].
+    - `speed`: the speed at the end: 0 at the apex, the arrival speed of a fall [m/s].
+    - `duration` [s].
+    - `loss_air`: the work done by air drag [J].
+    - `num_steps`: solver steps (0 for the closed form).
+    """
+
+    height: Scalar
+    speed: Scalar
+    duration: Scalar
+    loss_air: Scalar
+    num_steps: Int[Array, "*batch"]
+
+
+def _check_method(params: Params, method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        return "closed-form" if params.drag == "stokes" else "integrated"
+    if method == "closed-form" and params.drag != "stokes":
+        raise ValueError(
+            f"the closed-form flight needs drag='stokes' (got {params.drag!r}); "
+            "use method='integrated'"
+        )
+    return method
+
+
+def _integrated(integrate, params: Params, x, skip):
+    """`integrate(params, x, skip)` (a `PhaseEnd`) under a custom JVP that reverse mode can
+    transpose (see `autodiff`): the while loop of the solve is only forward-differentiable."""
+    dynamic, static = eqx.partition(params, eqx.is_array)
+    skip = jnp.asarray(skip, bool)
+
+    def floats(inputs):
+        # everything traced is an input (a custom JVP must not close over tracers)
+        dynamic, x, skipped = inputs
+        end = integrate(eqx.combine(dynamic, static), x, skipped > 0.5)
+        return dict(
+            s=end.s,
+            v=end.v,
+            loss_air=end.losses[3],
+            duration=end.duration,
+            num_steps=end.num_steps.astype(jnp.float64),  # (their derivatives are zero)
+            ok=end.ok.astype(jnp.float64),
+        )
+
+    out = jacobian_jvp(floats)((dynamic, jnp.asarray(x, jnp.float64), skip.astype(jnp.float64)))
+    steps = jnp.round(out.pop("num_steps")).astype(jnp.int32)
+    return out, steps, (out.pop("ok") > 0.5) | skip
+
+
+def _checked(x, ok, message):
+    return eqx.error_if(x, ~ok, message)
+
+
+# a fall of a fine grain at terminal speed is stiff: thousands of steps
+_SOLVER = dict(rtol=1e-10, atol=1e-10, max_steps=4096)
+
+
+@eqx.filter_jit
+def rise(
+    params: Params, v0: ArrayLike, *, method: str = "auto", skip: ArrayLike = False
+) -> FlightEnd:
+    """Rise from speed `v0` > 0 (upwards) to the apex, under gravity and air drag.
+
+    Closed form (Stokes): t = (v0 / g) ln(1 + u) / u and h = (v0^2 / g) (u - ln(1 + u)) / u^2,
+    with u = k v0 / g.
+
+    **Arguments:**
+
+    - `params`: a `Params` (sphere on a plate, g > 0).
+    - `v0`: launch speed [m/s].
+    - `method`: `"auto"` (closed form for Stokes drag, integrated otherwise),
+      `"closed-form"` or `"integrated"`.
+    - `skip`: integrated only: end before the first step (a masked batch member).
+    """
+    method = _check_method(params, method)
+    g, m = params.g, params.m
+    if method == "closed-form":
+        u = drag_rate(params) * v0 / g
+        duration = v0 / g * _log1p_over(u)
+        height = v0**2 / g * _log1p_remainder(u)
+        # 1/2 - (u - ln(1 + u)) / u^2, without the cancellation at small u
+        lost_fraction = u * _series(u, [1 / 3, -1 / 4, 1 / 5, -1 / 6, 1 / 7, -1 / 8, 1 / 9])
+        lost_fraction = jnp.where(
+            jnp.abs(u) < _SERIES_BELOW, lost_fraction, 0.5 - _log1p_remainder(u)
+        )
+        loss = m * v0**2 * lost_fraction
+        return FlightEnd(height, jnp.zeros_like(height), duration, loss, jnp.zeros((), jnp.int32))
+
+    def integrate(params, v0, skip):
+        coef, L = Coefficients.for_flight(params), v0**2 / (2 * params.g)
+        return run_phase(RISE, 0.0 * v0, v0, coef, L, v0, 0.0 * v0, skip, **_SOLVER)
+
+    end, steps, ok = _integrated(integrate, params, v0, skip)
+    height = _checked(end["s"], ok, "rise: the apex was not reached within the step budget")
+    return FlightEnd(height, 0.0 * height, end["duration"], end["loss_air"], steps)
+
+
+def _fall_time(k, g, H):
+    """t with g t^2 phi2(k t) = H: Newton, held fixed, then one step that carries the
+    implicit-function-theorem tangent. The distance is convex in t, so Newton from the
+    drag-free time converges monotonically after its first step, in every drag regime."""
+
+    def residual(t):
+        return g * t**2 * phi2(k * t) - H, g * t * phi1(k * t)
+
+    def newton(t, _):
+        r, slope = residual(t)
+        return t - r / slope, None
+
+    t0 = jnp.sqrt(2.0 * H / g)
+    t, _ = jax.lax.scan(newton, jax.lax.stop_gradient(t0), None, _FALL_NEWTON_ITERATIONS)
+    t = jax.lax.stop_gradient(t)
+    r, slope = residual(t)
+    return t - r / jax.lax.stop_gradient(slope)
+
+
+@eqx.filter_jit
+def fall(
+    params: Params, H: ArrayLike, *, method: str = "auto", skip: ArrayLike = False
+) -> FlightEnd:
+    """Fall from rest through a height `H` > 0, under gravity and air drag.
+
+    Closed form (Stokes): the time solves g t^2 phi2(k t) = H (Newton), the arrival speed
+    is g t phi1(k t).
+
+    **Arguments:**
+
+    - `params`: a `Params` (sphere on a plate, g > 0).
+    - `H`: the height to fall [m].
+    - `method`, `skip`: as for `rise`.
+    """
+    method = _check_method(params, method)
+    g, m = params.g, params.m
+    if method == "closed-form":
+        k = drag_rate(params)
+        duration = _fall_time(k, g, H)
+        speed = g * duration * phi1(k * duration)
+        loss = m * g * H - 0.5 * m * speed**2
+        return FlightEnd(H + 0.0 * speed, speed, duration, loss, jnp.zeros((), jnp.int32))
+
+    def integrate(params, H, skip):
+        coef, V = Coefficients.for_flight(params), jnp.sqrt(2 * params.g * H)
+        return run_phase(FALL, H, 0.0 * H, coef, H, V, 0.0 * H, skip, **_SOLVER)
+
+    end, steps, ok = _integrated(integrate, params, H, skip)
+    speed = _checked(-end["v"], ok, "fall: the plate was not reached within the step budget")
+    return FlightEnd(H + 0.0 * speed, speed, end["duration"], end["loss_air"], steps)

@@ -1,0 +1,79 @@
+"""Figures: a drop's trajectory and energy (the paper's Fig. 2), and return maps.
+
+matplotlib only, with the non-interactive Agg backend unless one is already chosen; the
+physics modules never import this one.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+    matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_trajectory(traj, path=None, title: str = ""):
+    """Gap s(t) [mm] and mechanical energy E(t) [uJ] of a `Trajectory`, one panel each.
+
+    **Arguments:**
+
+    - `traj`: a `Trajectory`.
+    - `path`: if given, the figure is saved there (and closed).
+    - `title`: a figure title.
+
+    **Returns:**
+
+    The matplotlib `Figure` (None when saved).
+    """
+    t, s, E = (np.asarray(x) for x in (traj.t, traj.s, traj.E))
+    fig, (ax_s, ax_E) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+    ax_s.plot(t, s * 1e3, ".", ms=3)
+    ax_s.set_ylabel("gap s [mm]")
+    ax_E.plot(t, E * 1e6, ".", ms=3)
+    apex_t, apex_E = np.asarray(traj.drop.t_apex), np.asarray(traj.drop.E)
+    keep = apex_E > 0
+    ax_E.plot(apex_t[keep], apex_E[keep] * 1e6, "o", mfc="none", label="apex energies E_n")
+    ax_E.set_ylabel("E = m v^2 / 2 + m g s [uJ]")
+    ax_E.set_xlabel("time t [s]")
+    ax_E.legend(loc="upper right")
+    fig.suptitle(title or f"a drop seen at {traj.fps:g} frames/s")
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def plot_return_map(E_n, E_next, sigma=None, model=None, path=None, title: str = ""):
+    """A return map E_{n+1}(E_n) [uJ], with error bars and an optional model curve.
+
+    **Arguments:**
+
+    - `E_n`, `E_next`, `sigma`: the points and the standard errors of E_next [J].
+    - `model`: optional `(E, E_next)` arrays of a model curve [J].
+    - `path`, `title`: as for `plot_trajectory`.
+    """
+    E_n, E_next = np.asarray(E_n), np.asarray(E_next)
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    yerr = None if sigma is None else np.asarray(sigma) * 1e6
+    ax.errorbar(E_n * 1e6, E_next * 1e6, yerr=yerr, fmt="o", label="bounces")
+    if model is not None:
+        ax.plot(np.asarray(model[0]) * 1e6, np.asarray(model[1]) * 1e6, "-", label="model")
+    top = max(E_n.max(), E_next.max()) * 1e6 * 1.05
+    ax.plot([0, top], [0, top], ":", color="grey", label="E_n+1 = E_n")
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
+    ax.set_xlabel("E_n [uJ]")
+    ax.set_ylabel("E_n+1 [uJ]")
+    ax.legend(loc="upper left")
+    ax.set_title(title or "return map")
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def _finish(fig, path):
+    if path is None:
+        return fig
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return None

@@ -1,0 +1,215 @@
+"""A drop seen by a camera: the gap s(t) at the frames, impacts included (Fig. 2 of the paper).
+
+Host-level code around the jitted `drop`: the drop gives the time and start state of every
+flight and impact phase; each frame is then evaluated in the segment it falls in, by the
+Stokes closed form (flights) or by integrating that segment's own force law from its start
+(impact phases, Schiller-Naumann flights) with `diffrax` and `SaveAt(ts=frames)`.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .drop import DropResult, _check_drop_params, _check_height, _check_options, _drop_jit
+from .flight import _check_method, fall, stokes_path
+from .impact import SEGMENT_PHASES
+from .params import Params
+from .phases import Coefficients, Scales, _scaled_field, flight_law
+
+# Segment kinds, as stored per frame in `Trajectory.segment`.
+SEGMENTS = ("rest", "flight", "approach", "contact", "coast", "withdrawal")
+
+
+class Trajectory(eqx.Module):
+    """Camera frames of a drop.
+
+    **Fields:**
+
+    - `t`: frame times [s] (release at t = 0).
+    - `s`, `v`: the gap [m] and its rate [m/s] at each frame (no noise).
+    - `E`: mechanical energy 1/2 m v^2 + m g s at each frame [J].
+    - `segment`: index into `SEGMENTS` of the part of the drop each frame falls in.
+    - `drop`: the `DropResult` the frames were taken from.
+    - `fps`: frame rate [1/s].
+    """
+
+    t: Float[Array, " frames"]
+    s: Float[Array, " frames"]
+    v: Float[Array, " frames"]
+    E: Float[Array, " frames"]
+    segment: Int[Array, " frames"]
+    drop: DropResult
+    fps: float = eqx.field(static=True)
+
+
+# Every law a frame can fall in; one compiled sampler serves them all (`lax.switch`).
+_LAWS = tuple(phase.law for phase in SEGMENT_PHASES) + (flight_law,)
+_CHUNK = 64  # frames per sampler call (a fixed shape: one compilation)
+
+
+@eqx.filter_jit
+def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts):
+    """(s, v) of law `_LAWS[law_index]` at times `ts` >= 0 (sorted) from (s0, v0)."""
+    scales = Scales.of(L, V, coef.ms)
+    fields = [_scaled_field(law) for law in _LAWS]
+    scaled_ts = ts / (L / V)
+    y0 = jnp.stack([s0 / L, v0 / V, 0.0, 0.0, 0.0, 0.0])
+
+    def rhs(t, y, args):
+        return jax.lax.switch(law_index, fields, y, args)
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=scaled_ts[-1],
+        dt0=None,
+        y0=y0,
+        args=(coef, scales, 0.0),
+        saveat=diffrax.SaveAt(ts=scaled_ts),
+        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
+        max_steps=1_000_000,
+    )
+    return sol.ys[:, 0] * L, sol.ys[:, 1] * V
+
+
+def _sample(law, coef, s0, v0, L, V, dt):
+    """Evaluate a segment of force law `law` at the offsets `dt` (numpy, sorted, >= 0).
+
+    Each chunk restarts from the segment's start, so chunks are independent solves of the
+    same ODE (the sampler's accuracy does not depend on the chunking).
+    """
+    index = jnp.asarray(_LAWS.index(law))  # traced: one compilation for every law
+    s_out, v_out = np.empty(len(dt)), np.empty(len(dt))
+    for lo in range(0, len(dt), _CHUNK):
+        part = dt[lo : lo + _CHUNK]
+        padded = np.full(_CHUNK, part[-1])
+        padded[: len(part)] = part
+        s, v = _integrate_law(
+            index, coef, *(jnp.float64(x) for x in (s0, v0, L, V)), jnp.asarray(padded)
+        )
+        s_out[lo : lo + len(part)] = np.asarray(s)[: len(part)]
+        v_out[lo : lo + len(part)] = np.asarray(v)[: len(part)]
+    return s_out, v_out
+
+
+def trajectory(
+    params: Params,
+    H0: float,
+    bounces: int,
+    fps: float = 491.3,
+    t0: float = 0.0,
+    *,
+    flight: str = "auto",
+) -> Trajectory:
+    """The gap s(t) of a drop sampled like a camera, frames at t0 + k / fps.
+
+    The grain is released from rest at gap `H0` at t = 0 (frames before that show it held
+    at rest). The record ends at the capture, or, when the grain is still free after
+    `bounces` impacts, where it would next reach the plate, so every flight is complete.
+
+    **Arguments:**
+
+    - `params`: a `Params` (sphere on a plate, g > 0).
+    - `H0`: release gap [m]; `bounces`: impacts to simulate (as for `drop`).
+    - `fps`: frame rate [1/s]; `t0`: time of the first frame [s].
+    - `flight`: as for `drop`.
+
+    **Returns:**
+
+    A `Trajectory`.
+    """
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps = {fps!r} must be finite and > 0")
+    if not np.isfinite(t0):
+        raise ValueError(f"t0 = {t0!r} must be finite")
+    if not (isinstance(bounces, int | np.integer) and bounces > 0):
+        raise ValueError(f"bounces must be a positive int, got {bounces!r}")
+    _check_drop_params(params)
+    _check_height(params, H0)
+    opts = _check_options(1e-10, 1e-10, 16384, flight, segments=True)
+    result, seg = _drop_jit(params, jnp.asarray(H0, jnp.float64), int(bounces), opts)
+    method = _check_method(params, flight)
+    m, g = float(params.m), float(params.g)
+    coef_flight = Coefficients.for_flight(params)
+    coef_impact = Coefficients.from_params(params)
+
+    happened = np.asarray(result.happened)
+    stuck = np.asarray(result.stuck)
+    E = np.asarray(result.E)
+    t_apex, t_impact = np.asarray(result.t_apex), np.asarray(result.t_impact)
+    impacts = result.impacts
+    n_imp = int(happened.sum())
+    seg = {k: np.asarray(x) for k, x in seg.items()}
+
+    # (kind, t_start, t_end, evaluate(dt) -> (s, v))
+    pieces = []
+
+    def flight_piece(start, end, s0, v0):
+        def evaluate(dt):
+            if method == "closed-form":
+                s, v = stokes_path(params, s0, v0, jnp.asarray(dt))
+                return np.asarray(s), np.asarray(v)
+            return _sample(flight_law, coef_flight, s0, v0, max(abs(s0), 1e-6), 1.0, dt)
+
+        pieces.append((1, start, end, evaluate))
+
+    t_stop = 0.0
+    for n in range(n_imp):
+        apex = E[n] / (m * g)
+        flight_piece(t_apex[n], t_impact[n], apex, 0.0)
+        for i, phase in enumerate(SEGMENT_PHASES):
+            if not bool(seg["active"][n, i]):
+                continue
+            start = t_impact[n] + float(seg["start"][n, i])
+            args = tuple(float(seg[k][n, i]) for k in ("s0", "v0", "L", "V"))
+
+            def evaluate(dt, law=phase.law, args=args):
+                return _sample(law, coef_impact, *args, dt)
+
+            pieces.append((2 + i, start, start + float(seg["duration"][n, i]), evaluate))
+        t_stop = t_impact[n] + float(impacts.t_end[n])
+        if stuck[n]:
+            break
+        s_rupture, v_out = float(impacts.s_end[n]), float(impacts.v_out[n])
+        flight_piece(t_stop, t_apex[n + 1], s_rupture, v_out)
+        t_stop = t_apex[n + 1]
+    free_at_end = n_imp == 0 or not stuck[n_imp - 1]
+    if free_at_end:
+        apex = E[n_imp] / (m * g)
+        height = apex - float(params.h_film)
+        if height > 0:
+            t_fall = float(fall(params, jnp.asarray(height), method=flight).duration)
+            flight_piece(t_stop, t_stop + t_fall, apex, 0.0)
+            t_stop += t_fall
+
+    frames = t0 + np.arange(int(np.floor((t_stop - t0) * fps)) + 1) / fps
+    # a free grain's record stops short of the next touch; a caught one's at the capture
+    frames = frames[(frames < t_stop) if free_at_end else (frames <= t_stop)]
+    s = np.full(frames.shape, float(H0))
+    v = np.zeros(frames.shape)
+    kind = np.zeros(frames.shape, dtype=np.int32)
+    for code, start, end, evaluate in pieces:
+        inside = (frames >= start) & (frames < end) & (kind == 0)
+        if not inside.any():
+            continue
+        s[inside], v[inside] = evaluate(frames[inside] - start)
+        kind[inside] = code
+    last = (frames >= t_stop) & (kind == 0)  # the instant of capture itself
+    if last.any():
+        s[last], v[last], kind[last] = float(impacts.s_end[n_imp - 1]), 0.0, 5
+    energy = 0.5 * m * v**2 + m * g * s
+    return Trajectory(
+        t=jnp.asarray(frames),
+        s=jnp.asarray(s),
+        v=jnp.asarray(v),
+        E=jnp.asarray(energy),
+        segment=jnp.asarray(kind),
+        drop=result,
+        fps=float(fps),
+    )

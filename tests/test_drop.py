@@ -1,0 +1,148 @@
+"""Drops and return maps (physics.md section 4): closed forms, the ledger, jit/vmap/grad.
+
+All drops here use 12 bounces (the CLI default) so that they share one compilation.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import closed_forms, flight
+
+BOUNCES = 12
+
+
+def _completed(d):
+    return np.asarray(d.happened & ~d.stuck)
+
+
+@pytest.mark.parametrize("eps", [0.5, 0.82, 0.97])
+def test_dry_drop_without_air_has_eps_squared_return_map(eps):
+    """E_{n+1} = eps^2 E_n. With gravity on during the ~10 us contact the restitution is
+    eps (1 + O(g t_c / v)), t_c ~ v^(-1/5), so this oracle holds as g t_c / v -> 0, a term
+    that scales as g^(2/5) H0^(-3/5) eps^(-6n/5): with g = 1e-15 m/s^2 from 10 km it stays
+    below ~1e-9 over 12 bounces even at eps = 0.5 (the next test measures it at g = 9.81)."""
+    p = im.Params(Vt=0.0, eta_air=0.0, eps=eps, g=1e-15)
+    d = im.drop(p, 1e4, BOUNCES)
+    E = np.asarray(d.E)
+    assert _completed(d).all()
+    np.testing.assert_allclose(E[1:] / E[:-1], eps**2, rtol=1e-8, atol=0)
+    assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9
+
+
+def test_gravity_during_contact_lowers_restitution_like_v_to_minus_six_fifths():
+    """At g = 9.81 the dry return map falls short of eps^2 by a term ~ g t_c / v ~ v^(-6/5)
+    (t_c ~ v^(-1/5) for Hertz): check the sign and the scaling over the bounces."""
+    p = im.Params(Vt=0.0, eta_air=0.0)
+    d = im.drop(p, 0.02, BOUNCES)
+    E = np.asarray(d.E)
+    deficit = 1.0 - E[1:] / (0.82**2 * E[:-1])
+    v = np.sqrt(2 * E[:-1] / float(p.m))
+    assert np.all(deficit > 1e-6) and np.all(deficit < 1e-3)
+    scaled = deficit * v**1.2
+    np.testing.assert_allclose(scaled, scaled[0], rtol=0.05)
+    # the flights conserve energy exactly: each apex is the rebound speed's height
+    v_out = np.asarray(d.impacts.v_out)
+    np.testing.assert_allclose(E[1:], 0.5 * float(p.m) * v_out**2, rtol=1e-13)
+
+
+def test_air_loss_per_flight_matches_first_order_stokes():
+    """From apex n to apex n+1 the air takes half a flight at each energy (section 5)."""
+    p = im.Params(Vt=0.0)
+    d = im.drop(p, 0.02, BOUNCES)
+    E = np.asarray(d.E)
+    flights = np.asarray(d.loss_air_fall + d.loss_air_rise)
+    half = 0.5 * np.asarray(closed_forms.air_loss_flight(p, E))
+    first_order = half[:-1] + half[1:]
+    u = float(flight.drag_rate(p)) * np.sqrt(2 * E[:-1] / float(p.m)) / float(p.g)
+    assert np.all(np.abs(flights / first_order - 1) < 1.5 * u)
+    assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9
+
+
+def test_paper_drop_is_captured_after_a_few_bounces():
+    p = im.Params()  # the paper's experiment: 1 mm glass bead, Vt = 0.25, from 2 cm
+    d = im.drop(p, 0.02, BOUNCES)
+    E, stuck, happened = (np.asarray(x) for x in (d.E, d.stuck, d.happened))
+    n = int(d.num_impacts)
+    assert bool(d.captured) and 2 <= n <= 6
+    assert stuck[n - 1] and not stuck[: n - 1].any() and not happened[n:].any()
+    assert np.all(np.diff(E[:n]) < 0) and np.all(E[n:] == 0) and E[n - 1] > 0
+    assert E[0] == pytest.approx(float(p.m * p.g) * 0.02, rel=1e-15)
+    assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9
+    # the capillary loss of every full bounce is the exact quasi-static integral
+    cap = np.asarray(d.impacts.loss_cap)[: n - 1]
+    np.testing.assert_allclose(cap, float(closed_forms.capillary_loss(p)), rtol=1e-7)
+    t_apex, t_impact = np.asarray(d.t_apex), np.asarray(d.t_impact)
+    assert np.all(np.diff(t_apex[: n + 1]) > 0) and np.all(t_impact[:n] > t_apex[:n])
+    # first fall: the Stokes closed form
+    assert t_impact[0] == pytest.approx(float(flight.fall(p, 0.02).duration), rel=1e-12)
+
+
+def test_return_map_agrees_with_consecutive_apexes():
+    p = im.Params()
+    d = im.drop(p, 0.02, BOUNCES)
+    n = int(d.num_impacts)
+    E = np.asarray(d.E)
+    E_next = np.asarray(im.return_map(p, E[:n]))
+    np.testing.assert_allclose(E_next, E[1 : n + 1], rtol=1e-10, atol=0)
+    assert E_next[-1] == 0.0  # the capture
+
+
+def test_drop_vmaps_over_height_and_params():
+    p = im.Params()
+    H0 = jnp.array([0.01, 0.02, 0.04])
+    eps = jnp.array([0.7, 0.82, 0.9])
+    batch = jax.jit(jax.vmap(lambda e, h: im.drop(p.replace(eps=e), h, BOUNCES)))(eps, H0)
+    for i in range(3):
+        one = im.drop(p.replace(eps=float(eps[i])), float(H0[i]), BOUNCES)
+        np.testing.assert_allclose(np.asarray(batch.E[i]), np.asarray(one.E), rtol=1e-12)
+        assert np.array_equal(np.asarray(batch.stuck[i]), np.asarray(one.stuck))
+
+
+def test_drop_gradients_against_central_differences():
+    """d E_2 / d (eps, Vt, delta, H0) by reverse mode through the scan of impacts."""
+    p, H0 = im.Params(), 0.02
+
+    def E2(q, h):
+        return im.drop(q, h, BOUNCES).E[2]
+
+    grad_p, grad_h = jax.grad(E2, argnums=(0, 1))(p, jnp.float64(H0))
+    assert np.isfinite(float(grad_h))
+    assert all(np.isfinite(float(x)) for x in grad_p.float_fields().values())
+    for name, ad in (("eps", grad_p.eps), ("Vt", grad_p.Vt), ("delta", grad_p.delta)):
+        x0 = float(getattr(p, name))
+        h = 1e-4 * x0
+        up = float(E2(p.replace(**{name: x0 + h}), H0))
+        down = float(E2(p.replace(**{name: x0 - h}), H0))
+        assert float(ad) == pytest.approx((up - down) / (2 * h), rel=1e-5), name
+    fd_h = (float(E2(p, H0 + 1e-6)) - float(E2(p, H0 - 1e-6))) / 2e-6
+    assert float(grad_h) == pytest.approx(fd_h, rel=1e-5)
+
+
+def test_schiller_naumann_drop_closes_its_ledger():
+    """Integrated flights: more air loss than Stokes at Re ~ 80, and the ledger closes."""
+    sn = im.drop(im.Params(drag="schiller-naumann"), 0.02, BOUNCES)
+    stokes = im.drop(im.Params(), 0.02, BOUNCES)
+    assert float(jnp.max(jnp.abs(sn.ledger_residual))) < 1e-9
+    ratio = float(sn.loss_air_fall[0] / stokes.loss_air_fall[0])
+    assert 2.0 < ratio < 5.0
+
+
+def test_drop_rejects_bad_input():
+    p = im.Params()
+    with pytest.raises(ValueError, match="bounces"):
+        im.drop(p, 0.02, 0)
+    with pytest.raises(ValueError, match="H0"):
+        im.drop(p, float("nan"), BOUNCES)
+    with pytest.raises(ValueError, match="above the film"):
+        im.drop(p.replace(h_film=1e-4), 5e-5, BOUNCES)
+    with pytest.raises(ValueError, match="sphere-plate"):
+        im.drop(im.Params(geometry="sphere-sphere"), 0.02, BOUNCES)
+    with pytest.raises(ValueError, match="gravity"):
+        im.drop(p.replace(g=0.0), 0.02, BOUNCES)
+    with pytest.raises(ValueError, match="E_n"):
+        im.return_map(p, jnp.array([1e-6, -1e-7]))
+    with pytest.raises(ValueError, match="flight"):
+        im.drop(p, 0.02, BOUNCES, flight="verlet")

@@ -1,0 +1,172 @@
+"""Flights between impacts: the Stokes closed forms against two integrators and first order."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import impactsim as im
+from impactsim import closed_forms, flight
+
+# strong drag (a 50 um grain) through weak (the 1 mm bead) to none
+CASES = [im.Params(R=5e-5), im.Params(R=3e-4), im.Params(), im.Params(eta_air=0.0)]
+
+
+def _scipy_rise(p, v0):
+    """Apex height and time of a Stokes-drag rise by scipy DOP853 (independent reference)."""
+    k, g = float(flight.drag_rate(p)), float(p.g)
+    apex = lambda t, y: y[1]  # noqa: E731
+    apex.terminal, apex.direction = True, -1
+    sol = solve_ivp(
+        lambda t, y: [y[1], -g - k * y[1]],
+        (0, 10 * v0 / g),
+        [0.0, v0],
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-16,
+        events=apex,
+    )
+    return sol.y_events[0][0][0], sol.t_events[0][0]
+
+
+def _scipy_fall(p, H):
+    k, g = float(flight.drag_rate(p)), float(p.g)
+    ground = lambda t, y: y[0]  # noqa: E731
+    ground.terminal, ground.direction = True, -1
+    sol = solve_ivp(
+        lambda t, y: [y[1], -g - k * y[1]],
+        (0, 1e3),
+        [H, 0.0],
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-16,
+        events=ground,
+    )
+    return -sol.y_events[0][0][1], sol.t_events[0][0]
+
+
+@pytest.mark.parametrize("p", CASES)
+@pytest.mark.parametrize("v0", [0.01, 0.6, 3.0])
+def test_rise_closed_form_against_integrators(p, v0):
+    closed = flight.rise(p, jnp.float64(v0))
+    ours = flight.rise(p, jnp.float64(v0), method="integrated")
+    h_ref, t_ref = _scipy_rise(p, v0)
+    for end in (closed, ours):
+        assert float(end.height) == pytest.approx(h_ref, rel=1e-9)
+        assert float(end.duration) == pytest.approx(t_ref, rel=1e-9)
+    # energy: the closed-form loss is 1/2 m v0^2 - m g h, computed without cancellation
+    lost = 0.5 * float(p.m) * v0**2 - float(p.m * p.g) * h_ref
+    assert float(closed.loss_air) == pytest.approx(lost, rel=1e-6, abs=1e-14 * v0**2)
+    assert float(ours.loss_air) == pytest.approx(float(closed.loss_air), rel=1e-8, abs=1e-20)
+
+
+@pytest.mark.parametrize("p", CASES)
+@pytest.mark.parametrize("H", [1e-4, 0.02, 0.3])
+def test_fall_closed_form_against_integrators(p, H):
+    closed = flight.fall(p, jnp.float64(H))
+    v_ref, t_ref = _scipy_fall(p, H)
+    assert float(closed.speed) == pytest.approx(v_ref, rel=1e-9)
+    assert float(closed.duration) == pytest.approx(t_ref, rel=1e-9)
+    if float(p.R) > 1e-4:  # the 50 um grain reaches terminal speed: stiff for Dopri8
+        ours = flight.fall(p, jnp.float64(H), method="integrated")
+        assert float(ours.speed) == pytest.approx(v_ref, rel=1e-9)
+        assert float(ours.duration) == pytest.approx(t_ref, rel=1e-9)
+
+
+def test_phi_functions_against_extended_precision():
+    """phi1 = (1 - e^-x) / x and phi2 = (x - 1 + e^-x) / x^2 across the series threshold,
+    against the direct formulas in numpy's extended precision (80-bit on x86)."""
+    x = np.concatenate([-np.logspace(-3, 0.5, 40), np.logspace(-3, 1, 40)])
+    xl = x.astype(np.longdouble)
+    if np.finfo(np.longdouble).eps > 1e-18:
+        pytest.skip("no extended precision on this platform")
+    ref1 = (1 - np.exp(-xl)) / xl
+    ref2 = (xl - 1 + np.exp(-xl)) / xl**2
+    np.testing.assert_allclose(
+        np.asarray(flight.phi1(jnp.asarray(x))), ref1.astype(float), rtol=3e-15
+    )
+    np.testing.assert_allclose(
+        np.asarray(flight.phi2(jnp.asarray(x))), ref2.astype(float), rtol=1e-13
+    )
+    assert float(flight.phi1(0.0)) == 1.0 and float(flight.phi2(0.0)) == 0.5
+
+
+def test_ballistic_without_air():
+    p = im.Params(eta_air=0.0)
+    up, down = flight.rise(p, jnp.float64(0.7)), flight.fall(p, jnp.float64(0.05))
+    assert float(up.height) == pytest.approx(0.7**2 / (2 * 9.81), rel=1e-15)
+    assert float(up.duration) == pytest.approx(0.7 / 9.81, rel=1e-15)
+    assert float(down.speed) == pytest.approx(np.sqrt(2 * 9.81 * 0.05), rel=1e-14)
+    assert float(up.loss_air) == 0.0
+
+
+@pytest.mark.parametrize("R", [1e-3, 3e-4])
+@pytest.mark.parametrize("H", [1e-3, 0.02, 0.2])
+def test_air_loss_of_a_flight_to_first_order(R, H):
+    """Down from apex H and back up to the same apex height takes the air
+    4 pi R eta_air / g (2E/m)^(3/2) to first order in u = k v / g; the next order is -u."""
+    p = im.Params(R=R)
+    E = float(p.m * p.g) * H
+    down = flight.fall(p, jnp.float64(H))
+    up = flight.rise(p, down.speed)
+    u = float(flight.drag_rate(p) * down.speed / p.g)
+    ratio = (float(down.loss_air) + float(up.loss_air)) / float(closed_forms.air_loss_flight(p, E))
+    assert abs(ratio - 1 + u) < u**2
+
+
+def test_schiller_naumann_reduces_to_stokes_at_low_reynolds():
+    slow_air = dict(rho_air=1e-12)
+    sn = im.Params(drag="schiller-naumann", **slow_air)
+    stokes = im.Params(**slow_air)
+    a, b = flight.rise(sn, jnp.float64(0.6)), flight.rise(stokes, jnp.float64(0.6))
+    assert float(a.height) == pytest.approx(float(b.height), rel=1e-10)
+    assert float(a.loss_air) == pytest.approx(float(b.loss_air), rel=1e-6)
+    with pytest.raises(ValueError, match="closed-form"):
+        flight.rise(sn, 0.6, method="closed-form")
+    with pytest.raises(ValueError, match="method"):
+        flight.rise(stokes, 0.6, method="euler")
+
+
+def test_schiller_naumann_drags_more_at_2cm():
+    v = jnp.float64(0.63)  # Re ~ 84 (physics.md section 8)
+    sn = flight.rise(im.Params(drag="schiller-naumann"), v)
+    stokes = flight.rise(im.Params(), v)
+    assert 3.0 < float(sn.loss_air / stokes.loss_air) < 5.0
+
+
+def _central(fn, x, h):
+    return (fn(x + h) - fn(x - h)) / (2 * h)
+
+
+def test_flight_gradients_against_finite_differences():
+    p = im.Params(R=3e-4)
+
+    def apex(v0, eta_air):
+        return flight.rise(p.replace(eta_air=eta_air), v0).height
+
+    def fall_time(H, eta_air):
+        return flight.fall(p.replace(eta_air=eta_air), H).duration
+
+    for fn, x in ((apex, 0.6), (fall_time, 0.02)):
+        grads = jax.grad(fn, argnums=(0, 1))(jnp.float64(x), jnp.float64(1.8e-5))
+        fd_x = _central(lambda y, fn=fn: float(fn(jnp.float64(y), 1.8e-5)), x, 1e-6 * x)
+        fd_eta = _central(
+            lambda e, fn=fn, x=x: float(fn(jnp.float64(x), jnp.float64(e))), 1.8e-5, 1e-9
+        )
+        assert float(grads[0]) == pytest.approx(fd_x, rel=1e-6)
+        assert float(grads[1]) == pytest.approx(fd_eta, rel=1e-5)
+
+
+def test_integrated_flight_reverse_mode():
+    """The integrated (Schiller-Naumann) flight differentiates in reverse mode too."""
+    p = im.Params(drag="schiller-naumann")
+
+    def apex(v0, rho_air):
+        return flight.rise(p.replace(rho_air=rho_air), v0).height
+
+    grads = jax.grad(apex, argnums=(0, 1))(jnp.float64(0.6), jnp.float64(1.2))
+    fd_v = _central(lambda y: float(apex(jnp.float64(y), 1.2)), 0.6, 1e-6)
+    fd_rho = _central(lambda r: float(apex(jnp.float64(0.6), jnp.float64(r))), 1.2, 1e-5)
+    assert float(grads[0]) == pytest.approx(fd_v, rel=1e-6)
+    assert float(grads[1]) == pytest.approx(fd_rho, rel=1e-5)
