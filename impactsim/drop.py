@@ -211,23 +211,34 @@ def drop(
     return _drop_jit(params, jnp.asarray(H0, jnp.float64), int(bounces), opts)
 
 
+_RETURN_MAP_CHUNK = 16  # concrete inputs go through in chunks of one shape: one compilation
+
+
 @eqx.filter_jit
 def _return_map_jit(params: Params, E_n, opts: _Options):
+    """E_{n+1} for a 1-D batch of apex energies (vmapped bounces)."""
     E_n = check_traced(params, E_n)
-    m_g = params.m * params.g
-    apex = E_n / m_g
+    apex = E_n / (params.m * params.g)
     falls = apex > params.h_film
     v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.h_film, 1.0))
 
     def one(apex, v_spare):
         return _bounce(params, apex, jnp.ones((), bool), v_spare, opts)["E_next"]
 
-    flat_apex, flat_spare = jnp.ravel(apex), jnp.ravel(v_spare)
-    if flat_apex.size == 1:
-        E_next = one(flat_apex[0], flat_spare[0])
-    else:
-        E_next = jax.vmap(one)(flat_apex, flat_spare)
-    return jnp.reshape(E_next, jnp.shape(E_n))
+    return jax.vmap(one)(apex, v_spare)
+
+
+def _return_map_chunked(params: Params, E_n, opts: _Options):
+    flat = jnp.ravel(E_n)
+    if isinstance(E_n, jax.core.Tracer):  # inside the caller's jit: one vmap
+        return jnp.reshape(_return_map_jit(params, flat, opts), jnp.shape(E_n))
+    n = flat.size
+    padded = jnp.concatenate([flat, jnp.full((-n) % _RETURN_MAP_CHUNK, flat[-1])])
+    chunks = [
+        _return_map_jit(params, padded[i : i + _RETURN_MAP_CHUNK], opts)
+        for i in range(0, padded.size, _RETURN_MAP_CHUNK)
+    ]
+    return jnp.reshape(jnp.concatenate(chunks)[:n], jnp.shape(E_n))
 
 
 def return_map(
@@ -260,4 +271,4 @@ def return_map(
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
             _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
     opts = _check_options(rtol, atol, max_steps, flight)
-    return _return_map_jit(params, jnp.asarray(E_n, jnp.float64), opts)
+    return _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)

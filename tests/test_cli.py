@@ -37,3 +37,45 @@ def test_bad_input_exits_with_a_message(argv, message):
     with pytest.raises(SystemExit) as info:
         main(argv)
     assert message in str(info.value)
+
+
+def test_drop_command_prints_the_bounces_and_writes_figures(capsys, tmp_path):
+    main(["drop", "--height", "0.02", "--bounces", "12", "--plot", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert "CAPTURED" in out and "captured at impact" in out and "ledger residual" in out
+    assert "2.05460" in out  # E_0 = m g H0 [uJ]
+    for name in ("trajectory.png", "return_map.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_track_command_turns_a_record_into_a_return_map(capsys, tmp_path):
+    """SYNTHETIC record: the simulated paper drop at 491.3 frames/s with 7 um of noise."""
+    import numpy as np
+
+    import impactsim as im
+
+    traj = im.trajectory(im.Params(), 0.02, 12)
+    rng = np.random.default_rng(5)
+    s = np.asarray(traj.s) + 7e-6 * rng.standard_normal(traj.s.shape)
+    record = tmp_path / "record.csv"
+    lines = ["# SYNTHETIC: impactsim.trajectory of the paper drop + 7 um noise", "t,s"]
+    lines += [f"{t!r},{x!r}" for t, x in zip(np.asarray(traj.t).tolist(), s.tolist())]
+    record.write_text("\n".join(lines) + "\n")
+    out_csv = tmp_path / "rm.csv"
+    main(["track", str(record), "--out", str(out_csv)])
+    assert "return-map points" in capsys.readouterr().out
+    data = im.ReturnMap.read_csv(out_csv)
+    assert "record.csv" in data.comment
+    truth = np.asarray(traj.drop.E)
+    n = len(data)
+    assert n >= 2
+    z = (np.asarray(data.E_next) - truth[1 : n + 1]) / np.asarray(data.sigma)
+    assert np.all(np.abs(z) < 5)
+
+
+def test_track_command_reports_bad_files(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,s\n0.0,0.02\n0.002,abc\n")
+    with pytest.raises(SystemExit) as info:
+        main(["track", str(bad)])
+    assert "line 3" in str(info.value)
