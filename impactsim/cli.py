@@ -44,10 +44,7 @@ def _params(args) -> Params:
 
 def cmd_impact(args) -> None:
     params = _params(args)
-    try:
-        result = impact(params, args.v_in)
-    except ValueError as error:
-        raise SystemExit(f"error: {error}") from None
+    result = _run(impact, params, args.v_in)
     print(channel_table(result, f"One impact at {args.v_in} m/s"))
 
 
@@ -78,45 +75,67 @@ def cmd_reproduce(args) -> None:
         print(f"  {label:<38}{float(value) * 1e6:>10.4f} uJ")
 
 
+def _run(fn, *args, **kwargs):
+    """Call `fn`; bad input and run-time model errors become a one-line message."""
+    import equinox as eqx
+    import jax
+
+    try:
+        return fn(*args, **kwargs)
+    except (ValueError, OSError) as error:
+        raise SystemExit(f"error: {error}") from None
+    except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError) as error:
+        first = str(error).strip().splitlines()
+        raise SystemExit(f"error: {first[0] if first else error}") from None
+
+
 def cmd_drop(args) -> None:
     params = _params(args)
-    try:
-        result = drop(params, args.height, args.bounces)
-    except ValueError as error:
-        raise SystemExit(f"error: {error}") from None
+    if args.plot:  # the trajectory carries its drop: one simulation for table and figures
+        from .trajectory import trajectory
+
+        traj = _run(trajectory, params, args.height, args.bounces)
+        result = traj.drop
+    else:
+        result = _run(drop, params, args.height, args.bounces)
     title = f"A drop from {args.height * 100:g} cm, {args.bounces} bounces at most"
     print(drop_table(result, title))
     if args.plot:
-        _plot_drop(params, args, result)
+        _run(_plot_drop, params, args, traj)
 
 
-def _plot_drop(params, args, result) -> None:
+def _plot_drop(params, args, traj) -> None:
     from pathlib import Path
 
     import numpy as np
 
     from . import plots
     from .drop import return_map
-    from .trajectory import trajectory
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    traj = trajectory(params, args.height, args.bounces)
     plots.plot_trajectory(traj, out / "trajectory.png")
+    written = [out / "trajectory.png"]
+    result = traj.drop
     E = np.asarray(result.E)
     n = int(result.num_impacts)
     E_n, E_next = E[:n], E[1 : n + 1]
     keep = E_next > 0
-    grid = np.linspace(E_n.min() * 0.5, E[0] * 1.05, 60)
-    model = (grid, np.asarray(return_map(params, grid)))
-    plots.plot_return_map(
-        E_n[keep],
-        E_next[keep],
-        model=model,
-        path=out / "return_map.png",
-        title="return map of the drop (simulated)",
-    )
-    print(f"wrote {out / 'trajectory.png'} and {out / 'return_map.png'}")
+    if keep.sum() >= 1:
+        lowest = float(params.m * params.g * params.h_film) * (1 + 1e-9)
+        grid = np.linspace(max(E_n.min() * 0.5, lowest), E[0] * 1.05, 60)
+        model = (grid, np.asarray(return_map(params, grid)))
+        plots.plot_return_map(
+            E_n[keep],
+            E_next[keep],
+            model=model,
+            path=out / "return_map.png",
+            title="return map of the drop (simulated)",
+        )
+        written.append(out / "return_map.png")
+    else:
+        print("no bounce before the capture: no return map to plot")
+    print("wrote " + " and ".join(str(p) for p in written))
 
 
 def cmd_track(args) -> None:
@@ -124,18 +143,15 @@ def cmd_track(args) -> None:
     from .tracking import consecutive_apex_energies, read_track_csv
 
     params = _params(args)
-    try:
-        t, s = read_track_csv(args.trajectory)
-        E, sigma = consecutive_apex_energies(t, s, params)
-        comment = (
-            f"apex energies tracked by impactsim track from {args.trajectory} "
-            f"(m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2, "
-            f"s_c = {float(params.s_c):.6g} m)"
-        )
-        data = ReturnMap.from_apex_energies(E, sigma, comment=comment)
-    except (ValueError, OSError) as error:
-        raise SystemExit(f"error: {error}") from None
-    data.write_csv(args.out)
+    t, s = _run(read_track_csv, args.trajectory)
+    E, sigma = _run(consecutive_apex_energies, t, s, params)
+    comment = (
+        f"apex energies tracked by impactsim track from {args.trajectory} "
+        f"(m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2, "
+        f"s_c = {float(params.s_c):.6g} m)"
+    )
+    data = _run(ReturnMap.from_apex_energies, E, sigma, comment=comment)
+    _run(data.write_csv, args.out)
     print(f"{len(E)} apexes, {len(data)} return-map points -> {args.out}")
     print(f"  {'n':>3}{'E_n [uJ]':>14}{'sigma [uJ]':>12}")
     for n, (e, sig) in enumerate(zip(E, sigma)):

@@ -15,7 +15,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .flight import METHODS, fall, rise
-from .impact import ImpactResult, impact, impact_with_segments
+from .impact import ImpactResult, impact_masked, impact_with_segments
 from .params import Params, check_traced
 
 
@@ -88,15 +88,16 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     m, g = params.m, params.g
     height = apex - params.h_film
     falls = alive & (height > 0)
-    down = fall(params, jnp.where(falls, height, 1.0), method=opts.flight, skip=~falls)
+    flight = dict(method=opts.flight, max_steps=opts.max_steps)
+    down = fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
     v_in = jnp.where(falls, down.speed, v_spare)
     solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps)
     if opts.segments:
-        hit, segments = impact_with_segments(params, v_in, **solver)
+        hit, segments = impact_with_segments(params, v_in, masked=~falls, **solver)
     else:
-        hit, segments = impact(params, v_in, **solver), None
+        hit, segments = impact_masked(params, v_in, ~falls, **solver), None
     bounced = falls & ~hit.stuck
-    up = rise(params, jnp.where(bounced, hit.v_out, v_spare), method=opts.flight, skip=~bounced)
+    up = rise(params, jnp.where(bounced, hit.v_out, v_spare), skip=~bounced, **flight)
     next_apex = jnp.where(bounced, hit.s_end + up.height, 0.0)
     zero = jnp.zeros_like(apex)
     hit = jax.tree.map(lambda x: jnp.where(falls, x, jnp.zeros_like(x)), hit)
@@ -193,7 +194,8 @@ def drop(
     - `H0`: release gap [m], above the film.
     - `bounces`: the number of impacts to simulate (a static int; entries after a capture
       are masked).
-    - `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`).
+    - `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`); `max_steps`
+      is also the step budget of integrated flights.
     - `flight`: `"auto"` (closed-form flights for Stokes drag, integrated for
       Schiller-Naumann), `"closed-form"` or `"integrated"`.
 

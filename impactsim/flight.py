@@ -59,11 +59,17 @@ def _log1p_over(u):
     return jnp.where(small, series, jnp.log1p(us) / us)
 
 
-def _log1p_remainder(u):
+def _log1p_remainder(u, xp=jnp):
     """(u - ln(1 + u)) / u^2, 1/2 at u = 0."""
-    small, us = _small(u)
+    small, us = _small(u, xp)
     series = _series(u, [1 / 2, -1 / 3, 1 / 4, -1 / 5, 1 / 6, -1 / 7, 1 / 8, -1 / 9])
-    return jnp.where(small, series, (us - jnp.log1p(us)) / us**2)
+    return xp.where(small, series, (us - xp.log1p(us)) / us**2)
+
+
+def stokes_apex_height(k: ArrayLike, g: ArrayLike, v0: ArrayLike, xp=jnp) -> Scalar:
+    """Height gained rising from speed v0 under gravity g and Stokes drag rate k:
+    (v0^2 / g) (u - ln(1 + u)) / u^2, u = k v0 / g. `xp=numpy` evaluates it on the host."""
+    return v0**2 / g * _log1p_remainder(k * v0 / g, xp)
 
 
 def drag_rate(params: Params) -> Scalar:
@@ -108,6 +114,8 @@ class FlightEnd(eqx.Module):
 
 
 def _check_method(params: Params, method: str) -> str:
+    if params.geometry != "sphere-plate":
+        raise ValueError("a flight needs geometry='sphere-plate' (two grains do not fly apart)")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
@@ -148,13 +156,24 @@ def _checked(x, ok, message):
     return eqx.error_if(x, ~ok, message)
 
 
-# a fall of a fine grain at terminal speed is stiff: thousands of steps
-_SOLVER = dict(rtol=1e-10, atol=1e-10, max_steps=4096)
+# A fine grain at terminal speed is stiff for Dopri8 (724 steps for a 5 um grain's fall,
+# ~13 for 50 um): `max_steps` bounds it, and the flight raises past it.
+_TOLERANCES = dict(rtol=1e-10, atol=1e-10)
+
+
+def _positive(x, what: str):
+    """x, with a run-time error where it is not > 0 (a flight without gravity never turns)."""
+    return eqx.error_if(x, ~(x > 0), f"{what} must be > 0")
 
 
 @eqx.filter_jit
 def rise(
-    params: Params, v0: ArrayLike, *, method: str = "auto", skip: ArrayLike = False
+    params: Params,
+    v0: ArrayLike,
+    *,
+    method: str = "auto",
+    skip: ArrayLike = False,
+    max_steps: int = 4096,
 ) -> FlightEnd:
     """Rise from speed `v0` > 0 (upwards) to the apex, under gravity and air drag.
 
@@ -168,13 +187,14 @@ def rise(
     - `method`: `"auto"` (closed form for Stokes drag, integrated otherwise),
       `"closed-form"` or `"integrated"`.
     - `skip`: integrated only: end before the first step (a masked batch member).
+    - `max_steps`: integrated only: the step budget (the flight raises past it).
     """
     method = _check_method(params, method)
-    g, m = params.g, params.m
+    g, m = _positive(params.g, "rise: gravity g"), params.m
     if method == "closed-form":
         u = drag_rate(params) * v0 / g
         duration = v0 / g * _log1p_over(u)
-        height = v0**2 / g * _log1p_remainder(u)
+        height = stokes_apex_height(drag_rate(params), g, v0)
         # 1/2 - (u - ln(1 + u)) / u^2, without the cancellation at small u
         lost_fraction = u * _series(u, [1 / 3, -1 / 4, 1 / 5, -1 / 6, 1 / 7, -1 / 8, 1 / 9])
         lost_fraction = jnp.where(
@@ -185,7 +205,8 @@ def rise(
 
     def integrate(params, v0, skip):
         coef, L = Coefficients.for_flight(params), v0**2 / (2 * params.g)
-        return run_phase(RISE, 0.0 * v0, v0, coef, L, v0, 0.0 * v0, skip, **_SOLVER)
+        solver = dict(max_steps=max_steps, **_TOLERANCES)
+        return run_phase(RISE, 0.0 * v0, v0, coef, L, v0, 0.0 * v0, skip, **solver)
 
     end, steps, ok = _integrated(integrate, params, v0, skip)
     height = _checked(end["s"], ok, "rise: the apex was not reached within the step budget")
@@ -213,7 +234,12 @@ def _fall_time(k, g, H):
 
 @eqx.filter_jit
 def fall(
-    params: Params, H: ArrayLike, *, method: str = "auto", skip: ArrayLike = False
+    params: Params,
+    H: ArrayLike,
+    *,
+    method: str = "auto",
+    skip: ArrayLike = False,
+    max_steps: int = 4096,
 ) -> FlightEnd:
     """Fall from rest through a height `H` > 0, under gravity and air drag.
 
@@ -224,21 +250,25 @@ def fall(
 
     - `params`: a `Params` (sphere on a plate, g > 0).
     - `H`: the height to fall [m].
-    - `method`, `skip`: as for `rise`.
+    - `method`, `skip`, `max_steps`: as for `rise`.
     """
     method = _check_method(params, method)
-    g, m = params.g, params.m
+    g, m = _positive(params.g, "fall: gravity g"), params.m
     if method == "closed-form":
         k = drag_rate(params)
-        duration = _fall_time(k, g, H)
+        falls = H > 0
+        H_safe = jnp.where(falls, H, 1.0)  # no fall at all: t = 0, no NaN (nor NaN gradient)
+        duration = jnp.where(falls, _fall_time(k, g, H_safe), 0.0)
         speed = g * duration * phi1(k * duration)
         loss = m * g * H - 0.5 * m * speed**2
         return FlightEnd(H + 0.0 * speed, speed, duration, loss, jnp.zeros((), jnp.int32))
 
     def integrate(params, H, skip):
         coef, V = Coefficients.for_flight(params), jnp.sqrt(2 * params.g * H)
-        return run_phase(FALL, H, 0.0 * H, coef, H, V, 0.0 * H, skip, **_SOLVER)
+        solver = dict(max_steps=max_steps, **_TOLERANCES)
+        return run_phase(FALL, H, 0.0 * H, coef, H, V, 0.0 * H, skip, **solver)
 
+    H = eqx.error_if(H, ~(H > 0) & ~jnp.asarray(skip, bool), "fall: H must be > 0")
     end, steps, ok = _integrated(integrate, params, H, skip)
     speed = _checked(-end["v"], ok, "fall: the plate was not reached within the step budget")
     return FlightEnd(H + 0.0 * speed, speed, end["duration"], end["loss_air"], steps)

@@ -76,12 +76,13 @@ class ImpactResult(eqx.Module):
     @property
     def ledger_residual(self) -> Float[Array, "*batch"]:
         """(E_in - E_out - sum of losses) / E_in: zero up to solver tolerance."""
-        return (self.E_in - self.E_out - self.loss_total) / self.E_in
+        E_in = jnp.where(self.E_in > 0, self.E_in, 1.0)  # 0 for masked drop entries
+        return (self.E_in - self.E_out - self.loss_total) / E_in
 
     @property
     def eps_eff(self) -> Float[Array, "*batch"]:
         """Effective restitution v_out / v_in."""
-        return self.v_out / self.v_in
+        return self.v_out / jnp.where(self.v_in > 0, self.v_in, 1.0)
 
     def losses(self) -> dict[str, Float[Array, "*batch"]]:
         return {name: getattr(self, f"loss_{name}") for name in CHANNELS}
@@ -96,11 +97,15 @@ def _masked(end: PhaseEnd, active):
     )
 
 
-def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segments=False):
+def _impact_floats(
+    params: Params, v_in, rtol, atol, max_steps, backend, segments=False, masked=False
+):
     """The impact as a dict of float scalars (the differentiable core).
 
-    With `segments`, also the start (time, s, v), units and duration of every phase, in the
-    order of `SEGMENT_PHASES` (what `trajectory` needs to sample positions inside it).
+    `masked`: skip every phase before its first step (a batch member that is not used; the
+    result is then meaningless but finite and cheap). With `segments`, also the start
+    (time, s, v), units and duration of every phase, in the order of `SEGMENT_PHASES` (what
+    `trajectory` needs to sample positions inside it).
     """
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
@@ -111,7 +116,8 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segment
     # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).
     has_film = params.h_film > 0
     film = jnp.where(has_film, params.h_film, params.R)
-    approach = run_phase(APPROACH, film, -v_in, coef, film, v_in, v_floor, ~has_film, **opts)
+    skip = ~has_film | masked
+    approach = run_phase(APPROACH, film, -v_in, coef, film, v_in, v_floor, skip, **opts)
     caught_in_film = has_film & approach.fired[1]
     v_touch = jnp.where(has_film & ~caught_in_film, approach.v, -v_in)
 
@@ -128,7 +134,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segment
         overlap_unit,
         speed_touch,
         v_floor,
-        caught_in_film,
+        caught_in_film | masked,
         **opts,
     )
     caught_on_plate = in_contact & contact.fired[1]
@@ -148,7 +154,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segment
             jnp.where(xi_end > 0, xi_end, overlap_unit),
             jnp.where(contact.v > 0, contact.v, speed_touch),
             v_floor,
-            ~in_coast,
+            ~in_coast | masked,
             **opts,
         )
         caught_in_coast = in_coast & coast.fired[1]
@@ -175,7 +181,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segment
         jnp.where(bridge, coef.s_c, params.R),
         v_in,
         v_floor,
-        ~in_withdrawal,
+        ~in_withdrawal | masked,
         **opts,
     )
     caught_by_bridge = (in_withdrawal & withdrawal.fired[1]) | slow_exit
@@ -253,7 +259,7 @@ def _impact_floats(params: Params, v_in, rtol, atol, max_steps, backend, segment
             jnp.minimum(contact.s, 0.0),
             contact.v,
             jnp.where(xi_end > 0, xi_end, overlap_unit),
-            speed_touch,
+            jnp.where(contact.v > 0, contact.v, speed_touch),
             coast_time,
             in_coast,
         ),
@@ -283,7 +289,7 @@ def _result(v_in, out: dict) -> ImpactResult:
 
 
 def impact_with_segments(
-    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384
+    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384, masked=False
 ) -> tuple[ImpactResult, dict]:
     """An impact and its phases as segments (arrays over `SEGMENT_PHASES`): start time,
     initial gap and speed, length and speed units, duration, and whether the phase ran.
@@ -291,12 +297,16 @@ def impact_with_segments(
     For sampling positions inside an impact (`trajectory`): traceable, but without the
     custom JVP of `impact`, so use `impact` for derivatives.
     """
-    out, seg = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", segments=True)
+    out, seg = _impact_floats(
+        params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked
+    )
     return _result(v_in, out), seg
 
 
 @eqx.filter_jit
-def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str):
+def _impact_jit(
+    params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str, masked=False
+):
     v_in = check_traced(params, v_in)
     v_in = eqx.error_if(
         v_in, ~(jnp.isfinite(v_in) & (v_in > 0)), "impact: v_in must be finite and > 0"
@@ -304,10 +314,19 @@ def _impact_jit(params: Params, v_in, rtol: float, atol: float, max_steps: int, 
     dynamic, static = eqx.partition(params, eqx.is_array)
 
     def floats(x):
-        dynamic, v = x
-        return _impact_floats(eqx.combine(dynamic, static), v, rtol, atol, max_steps, backend)
+        # `masked` is an input, not a closure: a custom JVP must not close over tracers
+        dynamic, v, masked = x
+        p = eqx.combine(dynamic, static)
+        return _impact_floats(p, v, rtol, atol, max_steps, backend, masked=masked > 0.5)
 
-    return _result(v_in, jacobian_jvp(floats)((dynamic, v_in)))
+    masked = jnp.asarray(masked, jnp.float64)
+    return _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
+
+
+def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
+    """`impact` for a batch or scan member that may be unused (`masked`): its phases are
+    all skipped, so it costs nothing and cannot fail. For `drop` and `return_map`."""
+    return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked)
 
 
 def impact(

@@ -1,18 +1,14 @@
 """Figures: a drop's trajectory and energy (the paper's Fig. 2), and return maps.
 
-matplotlib only, with the non-interactive Agg backend unless one is already chosen; the
-physics modules never import this one.
+Built on `matplotlib.figure.Figure` directly, not pyplot: no backend is selected or
+changed (saving needs none, and a notebook displays the returned figure). The physics
+modules never import this one.
 """
 
 from __future__ import annotations
 
-import matplotlib
-
-if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-    matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 
 def plot_trajectory(traj, path=None, title: str = ""):
@@ -29,7 +25,8 @@ def plot_trajectory(traj, path=None, title: str = ""):
     The matplotlib `Figure` (None when saved).
     """
     t, s, E = (np.asarray(x) for x in (traj.t, traj.s, traj.E))
-    fig, (ax_s, ax_E) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+    fig = Figure(figsize=(7, 5.5))
+    ax_s, ax_E = fig.subplots(2, 1, sharex=True)
     ax_s.plot(t, s * 1e3, ".", ms=3)
     ax_s.set_ylabel("gap s [mm]")
     ax_E.plot(t, E * 1e6, ".", ms=3)
@@ -54,7 +51,8 @@ def plot_return_map(E_n, E_next, sigma=None, model=None, path=None, title: str =
     - `path`, `title`: as for `plot_trajectory`.
     """
     E_n, E_next = np.asarray(E_n), np.asarray(E_next)
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    fig = Figure(figsize=(5.5, 5))
+    ax = fig.subplots()
     yerr = None if sigma is None else np.asarray(sigma) * 1e6
     ax.errorbar(E_n * 1e6, E_next * 1e6, yerr=yerr, fmt="o", label="bounces")
     if model is not None:
@@ -75,5 +73,4 @@ def _finish(fig, path):
     if path is None:
         return fig
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return None

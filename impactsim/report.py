@@ -51,6 +51,8 @@ def drop_table(result, title: str = "") -> str:
     E = result.E
     for n in range(len(result.stuck)):
         if not bool(result.happened[n]):
+            if bool(result.stuck[n]):
+                lines.append(f"  apex {n} lies in the film: captured in the film")
             break
         row = (
             f"  {n:>3}{float(result.t_impact[n]):>14.6f}{float(E[n]) * 1e6:>12.5f}"
@@ -60,8 +62,11 @@ def drop_table(result, title: str = "") -> str:
         )
         lines.append(row + ("  CAPTURED" if bool(result.stuck[n]) else ""))
     n_imp = int(result.num_impacts)
-    if bool(result.captured):
+    in_film = bool((result.stuck & ~result.happened).any())
+    if bool(result.captured) and not in_film:
         lines.append(f"  captured at impact {n_imp - 1} (t = {float(result.t_apex[-1]):.6f} s)")
+    elif in_film:
+        lines.append(f"  captured in the film after {n_imp} impacts")
     else:
         lines.append(f"  still bouncing after {n_imp} impacts")
     residual = float(abs(result.ledger_residual).max())

@@ -19,10 +19,9 @@ import dataclasses
 import math
 import warnings
 
-import jax.numpy as jnp
 import numpy as np
 
-from .flight import drag_rate, phi1, phi2, rise
+from .flight import drag_rate, phi1, phi2, stokes_apex_height
 from .forces import schiller_naumann_factor
 from .params import Params
 
@@ -64,7 +63,9 @@ def _check_params(params: Params, who: str) -> tuple[float, float, float, float]
     g = float(params.g)
     if g <= 0:
         raise ValueError(f"{who}: needs gravity, Params.g = {g!r} m/s^2 must be > 0")
-    return float(params.m), g, float(params.s_c), float(drag_rate(params))
+    # above the rupture gap and above the film, nothing but gravity and air moves the grain
+    near_plate = max(float(params.s_c), float(params.h_film))
+    return float(params.m), g, near_plate, float(drag_rate(params))
 
 
 def _check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
@@ -292,7 +293,8 @@ def fit_flights(
 ) -> list[FlightFit]:
     """Cut a tracked record into free flights and fit each about its apex.
 
-    **Segmentation.** Frames with s <= s_c + `margin` are near the plate (in the impact or the
+    **Segmentation.** Frames with s <= s_c + `margin` (s_c, or the film thickness h_film
+    where that is larger) are near the plate (in the impact or the
     bridge, not free flight) and are left out; each maximal run of frames above is one
     flight. Runs shorter than `min_frames` are skipped with a warning (`UserWarning`); the
     others are returned, in time order.
@@ -498,13 +500,11 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
         return m * g**2 * T**2 / 8.0
 
     def launch_speed(k_eff):
-        x = jnp.asarray(k_eff * T)
-        return np.asarray(g * T * phi2(x) / phi1(x), dtype=np.float64)
+        x = k_eff * T
+        return g * T * phi2(x, np) / phi1(x, np)
 
     if params.drag == "stokes":
-        v = launch_speed(k)
-        height = rise(params, jnp.asarray(v), method="closed-form").height
-        return m * g * np.asarray(height, dtype=np.float64)
+        return m * g * stokes_apex_height(k, g, launch_speed(k), np)
 
     k_eff = np.full_like(T, k)
     for _ in range(50):
@@ -517,17 +517,14 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
         k_eff = k_new
         if done:
             break
-    v = launch_speed(k_eff)
-    stokes = params.replace(drag="stokes", eta_air=params.eta_air * (k_eff / k))
-    height = rise(stokes, jnp.asarray(v), method="closed-form").height
-    return m * g * np.asarray(height, dtype=np.float64)
+    return m * g * stokes_apex_height(k_eff, g, launch_speed(k_eff), np)
 
 
 def read_track_csv(path) -> tuple[np.ndarray, np.ndarray]:
     """A tracked record from a CSV file with the header `t,s` (seconds, metres).
 
-    Leading `#` comment lines and blank lines are skipped. Errors are `ValueError`s naming
-    the file and the 1-based line number.
+    `#` comment lines and blank lines are skipped, wherever they are. Errors are
+    `ValueError`s naming the file and the 1-based line number.
 
     **Returns:** `(t, s)`, float64 numpy arrays.
     """
@@ -557,11 +554,13 @@ def read_track_csv(path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(t, dtype=np.float64), np.asarray(s, dtype=np.float64)
 
 
-def consecutive_apex_energies(t, s, params: Params, **options) -> tuple[np.ndarray, np.ndarray]:
+def consecutive_apex_energies(
+    t, s, params: Params, *, margin: float | None = None, min_frames: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
     """Apex energies of consecutive bounces only: like `apex_energies`, but the sequence
     stops at the first flight too short to fit (a return map pairs neighbours, and a skipped
     flight would pair two bounces that are not)."""
-    fits, skipped = _fit_flights(t, s, params, options.get("margin"), options.get("min_frames", 5))
+    fits, skipped = _fit_flights(t, s, params, margin, min_frames)
     if skipped:
         fits = [f for f in fits if f.start < skipped[0][0]]
     E = np.array([f.E for f in fits], dtype=np.float64)

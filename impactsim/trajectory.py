@@ -22,7 +22,7 @@ from .params import Params
 from .phases import Coefficients, Scales, _scaled_field, flight_law
 
 # Segment kinds, as stored per frame in `Trajectory.segment`.
-SEGMENTS = ("rest", "flight", "approach", "contact", "coast", "withdrawal")
+SEGMENTS = ("rest", "flight", "approach", "contact", "coast", "withdrawal", "captured")
 
 
 class Trajectory(eqx.Module):
@@ -111,7 +111,8 @@ def trajectory(
 
     The grain is released from rest at gap `H0` at t = 0 (frames before that show it held
     at rest). The record ends at the capture, or, when the grain is still free after
-    `bounces` impacts, where it would next reach the plate, so every flight is complete.
+    `bounces` impacts, where its next impact would start (s = h_film), so every flight is
+    complete; at an apex that falls short of the film it ends at that apex.
 
     **Arguments:**
 
@@ -202,7 +203,8 @@ def trajectory(
         kind[inside] = code
     last = (frames >= t_stop) & (kind == 0)  # the instant of capture itself
     if last.any():
-        s[last], v[last], kind[last] = float(impacts.s_end[n_imp - 1]), 0.0, 5
+        s[last], v[last] = float(impacts.s_end[n_imp - 1]), 0.0
+        kind[last] = SEGMENTS.index("captured")
     energy = 0.5 * m * v**2 + m * g * s
     return Trajectory(
         t=jnp.asarray(frames),

@@ -68,9 +68,9 @@ def test_track_command_turns_a_record_into_a_return_map(capsys, tmp_path):
     assert "record.csv" in data.comment
     truth = np.asarray(traj.drop.E)
     n = len(data)
-    assert n >= 2
+    assert n == int(traj.drop.num_impacts) - 1  # release + 3 apexes -> 3 pairs
     z = (np.asarray(data.E_next) - truth[1 : n + 1]) / np.asarray(data.sigma)
-    assert np.all(np.abs(z) < 5)
+    assert np.all(np.abs(z) < 4)
 
 
 def test_track_command_reports_bad_files(tmp_path):

@@ -28,7 +28,7 @@ def test_dry_drop_without_air_has_eps_squared_return_map(eps):
     d = im.drop(p, 1e4, BOUNCES)
     E = np.asarray(d.E)
     assert _completed(d).all()
-    np.testing.assert_allclose(E[1:] / E[:-1], eps**2, rtol=1e-8, atol=0)
+    np.testing.assert_allclose(E[1:] / E[:-1], eps**2, rtol=2e-9, atol=0)
     assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9
 
 
@@ -78,6 +78,11 @@ def test_paper_drop_is_captured_after_a_few_bounces():
     assert np.all(np.diff(t_apex[: n + 1]) > 0) and np.all(t_impact[:n] > t_apex[:n])
     # first fall: the Stokes closed form
     assert t_impact[0] == pytest.approx(float(flight.fall(p, 0.02).duration), rel=1e-12)
+    # after the capture nothing is integrated: the masked impacts take no step, report zeros
+    for name in ("v_in", "E_in", "loss_dry", "t_end", "num_steps"):
+        assert np.all(np.asarray(getattr(d.impacts, name))[n:] == 0), name
+    assert np.all(np.isfinite(np.asarray(d.impacts.ledger_residual)))
+    assert np.all(np.isfinite(np.asarray(d.impacts.eps_eff)))
 
 
 def test_return_map_agrees_with_consecutive_apexes():
@@ -121,13 +126,35 @@ def test_drop_gradients_against_central_differences():
     assert float(grad_h) == pytest.approx(fd_h, rel=1e-5)
 
 
-def test_schiller_naumann_drop_closes_its_ledger():
-    """Integrated flights: more air loss than Stokes at Re ~ 80, and the ledger closes."""
-    sn = im.drop(im.Params(drag="schiller-naumann"), 0.02, BOUNCES)
-    stokes = im.drop(im.Params(), 0.02, BOUNCES)
-    assert float(jnp.max(jnp.abs(sn.ledger_residual))) < 1e-9
-    ratio = float(sn.loss_air_fall[0] / stokes.loss_air_fall[0])
-    assert 2.0 < ratio < 5.0
+def test_integrated_flights_agree_with_the_closed_form():
+    """physics.md section 4: the Stokes flight in closed form or integrated must agree."""
+    p = im.Params()
+    closed = im.drop(p, 0.02, BOUNCES)
+    integrated = im.drop(p, 0.02, BOUNCES, flight="integrated")
+    np.testing.assert_allclose(np.asarray(integrated.E), np.asarray(closed.E), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(integrated.t_apex), np.asarray(closed.t_apex), rtol=1e-9)
+    for name in ("loss_air_fall", "loss_air_rise"):
+        a, b = np.asarray(getattr(integrated, name)), np.asarray(getattr(closed, name))
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-20)
+    assert float(jnp.max(jnp.abs(integrated.ledger_residual))) < 1e-9
+
+
+def test_an_apex_below_the_film_is_captured_in_the_film(capsys):
+    """A 2 mm film: the bounces decay until an apex falls short of it (physics.md, known
+    limits); the drop stops there, and the report says so."""
+    from impactsim.report import drop_table
+
+    p = im.Params(Vt=0.0, h_film=2e-3)
+    d = im.drop(p, 0.02, BOUNCES)
+    E, stuck, happened = (np.asarray(x) for x in (d.E, d.stuck, d.happened))
+    n = int(d.num_impacts)
+    assert 2 < n < BOUNCES and bool(d.captured)
+    assert stuck[n] and not happened[n] and not stuck[:n].any()
+    m_g_film = float(p.m * p.g * p.h_film)
+    assert 0 < E[n] < m_g_film and np.all(E[:n] > m_g_film) and np.all(E[n + 1 :] == 0)
+    assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9
+    assert np.all(np.asarray(d.impacts.loss_visc)[:n] > 0)  # the film's lubrication
+    assert "captured in the film" in drop_table(d)
 
 
 def test_drop_rejects_bad_input():

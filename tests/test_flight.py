@@ -68,10 +68,9 @@ def test_fall_closed_form_against_integrators(p, H):
     v_ref, t_ref = _scipy_fall(p, H)
     assert float(closed.speed) == pytest.approx(v_ref, rel=1e-9)
     assert float(closed.duration) == pytest.approx(t_ref, rel=1e-9)
-    if float(p.R) > 1e-4:  # the 50 um grain reaches terminal speed: stiff for Dopri8
-        ours = flight.fall(p, jnp.float64(H), method="integrated")
-        assert float(ours.speed) == pytest.approx(v_ref, rel=1e-9)
-        assert float(ours.duration) == pytest.approx(t_ref, rel=1e-9)
+    ours = flight.fall(p, jnp.float64(H), method="integrated")
+    assert float(ours.speed) == pytest.approx(v_ref, rel=1e-9)
+    assert float(ours.duration) == pytest.approx(t_ref, rel=1e-9)
 
 
 def test_phi_functions_against_extended_precision():
@@ -170,3 +169,14 @@ def test_integrated_flight_reverse_mode():
     fd_rho = _central(lambda r: float(apex(jnp.float64(0.6), jnp.float64(r))), 1.2, 1e-5)
     assert float(grads[0]) == pytest.approx(fd_v, rel=1e-6)
     assert float(grads[1]) == pytest.approx(fd_rho, rel=1e-5)
+
+
+def test_degenerate_flights_are_not_nan():
+    p = im.Params()
+    still = flight.fall(p, 0.0)
+    assert float(still.duration) == 0.0 and float(still.speed) == 0.0
+    assert np.isfinite(float(jax.grad(lambda H: flight.fall(p, H).duration)(1e-12)))
+    with pytest.raises(ValueError, match="sphere-plate"):
+        flight.rise(im.Params(geometry="sphere-sphere"), 0.5)
+    with pytest.raises(Exception, match="gravity"):
+        flight.rise(p.replace(g=0.0), 0.5)

@@ -24,6 +24,7 @@ def test_sampled_phases_end_where_the_next_one_starts():
     p = FILM
     opts = _check_options(1e-10, 1e-10, 16384, "auto", segments=True)
     d, seg = _drop_jit(p, jnp.float64(0.02), BOUNCES, opts)
+    assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9  # a wet drop with a film
     coef = Coefficients.from_params(p)
     seg = {k: np.asarray(v) for k, v in seg.items()}
     for n in range(int(d.num_impacts) - 1):  # the bouncing impacts
@@ -89,8 +90,10 @@ def test_fast_camera_sees_the_apexes_and_the_withdrawal():
     m, g = float(p.m), float(p.g)
     for k in range(1, int(d.num_impacts)):
         near = np.abs(t - t_apex[k]) < 1.5 / fps
-        # the highest frame is within g dt^2 / 2 of the apex
-        assert 0 <= E_apex[k] / (m * g) - s[near].max() <= 0.5 * g / fps**2 * 1.0001
+        # the nearest frame is within dt / 2 of the apex: g (dt / 2)^2 / 2 below it
+        assert 0 <= E_apex[k] / (m * g) - s[near].max() <= g / (8 * fps**2) * 1.0001
+    assert np.all(kind[t >= 0] != SEGMENTS.index("rest"))  # no gaps between segments
+    assert SEGMENTS[kind[-1]] == "captured" or t[-1] < float(d.t_apex[-1])
     withdrawal = kind == SEGMENTS.index("withdrawal")
     assert withdrawal.sum() > 20
     assert np.all((s[withdrawal] >= 0) & (s[withdrawal] <= float(p.s_c)))
@@ -161,4 +164,5 @@ def test_acoustic_method_on_the_simulated_drop(paper_camera):
     n = int(wet.num_impacts)
     E = im.from_bounce_times(np.asarray(wet.t_impact)[:n], im.Params())
     deficit = 1 - E / np.asarray(wet.E)[1:n]
-    assert np.all(deficit > 0) and np.all(np.diff(deficit) > 0)
+    # the numbers quoted in from_bounce_times' docstring and the README
+    np.testing.assert_allclose(deficit, [7.2e-4, 3.8e-3, 7.6e-2], rtol=0.05)
