@@ -68,6 +68,25 @@ def _check_params(params: Params, who: str) -> tuple[float, float, float, float]
     return float(params.m), g, near_plate, float(drag_rate(params))
 
 
+def _check_finite(a, name: str) -> None:
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"{name}[{i}] = {float(a[i])!r} is not finite")
+
+
+def _check_times(t, name: str) -> None:
+    """Finite and strictly increasing, or a ValueError naming the first bad index."""
+    _check_finite(t, name)
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"{name} must be strictly increasing, but {name}[{i + 1}] = {t[i + 1]!r} s "
+            f"<= {name}[{i}] = {t[i]!r} s"
+        )
+
+
 def _check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(min_frames, bool) or not isinstance(min_frames, int | np.integer):
         raise ValueError(f"min_frames must be an int, got {min_frames!r}")
@@ -87,17 +106,8 @@ def _check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
         )
     if len(t) < min_frames:
         raise ValueError(f"the record has {len(t)} frames, fewer than min_frames = {min_frames}")
-    for name, a in (("t", t), ("s", s)):
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"{name}[{i}] = {float(a[i])!r} is not finite")
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"t must be strictly increasing, but t[{i + 1}] = {t[i + 1]!r} s <= t[{i}] = {t[i]!r} s"
-        )
+    _check_finite(s, "s")
+    _check_times(t, "t")
     return t, s
 
 
@@ -484,17 +494,7 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
         raise ValueError(f"times must be 1-D, got shape {times.shape}")
     if len(times) < 2:
         raise ValueError(f"times needs at least 2 impacts (one flight), got {len(times)}")
-    bad = np.flatnonzero(~np.isfinite(times))
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(f"times[{i}] = {float(times[i])!r} is not finite")
-    bad = np.flatnonzero(np.diff(times) <= 0)
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"times must be strictly increasing, but times[{i + 1}] = {times[i + 1]!r} s "
-            f"<= times[{i}] = {times[i]!r} s"
-        )
+    _check_times(times, "times")
     T = np.diff(times)
     if not drag or k == 0.0:
         return m * g**2 * T**2 / 8.0

@@ -13,37 +13,34 @@ from impactsim import closed_forms, flight
 CASES = [im.Params(R=5e-5), im.Params(R=3e-4), im.Params(), im.Params(eta_air=0.0)]
 
 
-def _scipy_rise(p, v0):
-    """Apex height and time of a Stokes-drag rise by scipy DOP853 (independent reference)."""
+def _scipy_flight(p, s0, v0, t_max, event_index):
+    """Time and state where y[event_index] crosses zero downwards, for a Stokes-drag flight
+    by scipy DOP853 (an independent reference)."""
     k, g = float(flight.drag_rate(p)), float(p.g)
-    apex = lambda t, y: y[1]  # noqa: E731
-    apex.terminal, apex.direction = True, -1
+    event = lambda t, y: y[event_index]  # noqa: E731
+    event.terminal, event.direction = True, -1
     sol = solve_ivp(
         lambda t, y: [y[1], -g - k * y[1]],
-        (0, 10 * v0 / g),
-        [0.0, v0],
+        (0, t_max),
+        [s0, v0],
         method="DOP853",
         rtol=1e-13,
         atol=1e-16,
-        events=apex,
+        events=event,
     )
-    return sol.y_events[0][0][0], sol.t_events[0][0]
+    return sol.t_events[0][0], sol.y_events[0][0]
+
+
+def _scipy_rise(p, v0):
+    """Apex height and time."""
+    t, y = _scipy_flight(p, 0.0, v0, 10 * v0 / float(p.g), event_index=1)
+    return y[0], t
 
 
 def _scipy_fall(p, H):
-    k, g = float(flight.drag_rate(p)), float(p.g)
-    ground = lambda t, y: y[0]  # noqa: E731
-    ground.terminal, ground.direction = True, -1
-    sol = solve_ivp(
-        lambda t, y: [y[1], -g - k * y[1]],
-        (0, 1e3),
-        [H, 0.0],
-        method="DOP853",
-        rtol=1e-13,
-        atol=1e-16,
-        events=ground,
-    )
-    return -sol.y_events[0][0][1], sol.t_events[0][0]
+    """Arrival speed and time."""
+    t, y = _scipy_flight(p, H, 0.0, 1e3, event_index=0)
+    return -y[1], t
 
 
 @pytest.mark.parametrize("p", CASES)
