@@ -84,7 +84,7 @@ def test_stiff_creep_fails_loudly():
     )
     params, v_in = im.Params(**fields), 0.36788
     ref = impact_reference(params, v_in)
-    r = im.impact(params, v_in, max_steps=65536)
+    r = im.impact(params, v_in)  # the default budget (16384) covers its 4857 steps
     # the creep speed is ~3e-5 of v_in: compare on the scale of the impact
     assert float(r.v_out) == pytest.approx(ref["v_out"], abs=1e-9 * v_in)
     assert abs(float(r.ledger_residual)) < 1e-9

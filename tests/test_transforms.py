@@ -13,28 +13,22 @@ OUTPUTS = ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air")
 FIELDS = ("eps", "Vt", "delta", "eta", "gamma", "R")
 
 
-def test_jit_vmap_equals_python_loop():
-    p = im.Params()
+def test_jit_vmap_over_params_equals_python_loop():
+    """A batch of whole `Params` (eps and Vt batched) and speeds, against one by one."""
     rng = np.random.default_rng(3)
     v = jnp.asarray(rng.uniform(0.05, 2.0, 24))
-    Vt = jnp.asarray(rng.uniform(0.0, 0.5, 24))
-    batch = jax.jit(jax.vmap(lambda Vt, v: im.impact(p.replace(Vt=Vt), v)))(Vt, v)
+    ps = im.Params(
+        eps=jnp.asarray(rng.uniform(0.5, 0.95, 24)), Vt=jnp.asarray(rng.uniform(0, 0.5, 24))
+    )
+    batch = jax.jit(jax.vmap(im.impact, in_axes=(ps.vmap_axes(), 0)))(ps, v)
     assert 0 < int(batch.stuck.sum()) < 24  # the batch mixes captures and rebounds
     for i in range(24):
-        one = im.impact(p.replace(Vt=Vt[i]), v[i])
+        one = im.impact(im.Params(eps=float(ps.eps[i]), Vt=float(ps.Vt[i])), v[i])
         for name in OUTPUTS + ("E_out", "t_end", "t_contact"):
             assert float(getattr(one, name)) == pytest.approx(
                 float(getattr(batch, name)[i]), rel=1e-12, abs=1e-12 * float(one.E_in)
             ), name
         assert bool(one.stuck) == bool(batch.stuck[i])
-
-
-def test_vmap_over_whole_params():
-    ps = im.Params(eps=jnp.array([0.5, 0.9]), Vt=jnp.array([0.1, 0.3]))
-    out = jax.vmap(im.impact, in_axes=(ps.vmap_axes(), 0))(ps, jnp.array([0.4, 0.8]))
-    for i, (e, vt, v) in enumerate([(0.5, 0.1, 0.4), (0.9, 0.3, 0.8)]):
-        one = im.impact(im.Params(eps=e, Vt=vt), v)
-        assert float(out.v_out[i]) == pytest.approx(float(one.v_out), rel=1e-12)
 
 
 def _jacobian(p, v):
