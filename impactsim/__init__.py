@@ -11,6 +11,7 @@ from .impact import ImpactResult, impact  # noqa: E402
 from .params import Params  # noqa: E402
 from .restitution import alpha_closed_form, alpha_from_eps, restitution_of_alpha  # noqa: E402
 from .returnmap import ReturnMap  # noqa: E402
+from .sensitivity import Sensitivity, sensitivity  # noqa: E402
 from .tracking import apex_energies, fit_flights, from_bounce_times  # noqa: E402
 from .trajectory import Trajectory, trajectory  # noqa: E402
 
@@ -18,6 +19,7 @@ __all__ = [
     "DropResult",
     "ImpactResult",
     "ReturnMap",
+    "Sensitivity",
     "Trajectory",
     "apex_energies",
     "fit_flights",
@@ -25,6 +27,7 @@ __all__ = [
     "trajectory",
     "drop",
     "return_map",
+    "sensitivity",
     "Params",
     "closed_forms",
     "forces",

@@ -158,6 +158,23 @@ def cmd_track(args) -> None:
         print(f"  {n:>3}{e * 1e6:>14.6f}{sig * 1e6:>12.6f}")
 
 
+def cmd_sensitivity(args) -> None:
+    from .sensitivity import DEFAULT_OUTPUTS, DEFAULT_WRT, sensitivity
+
+    params = _params(args)
+    outputs = tuple(args.outputs.split(",")) if args.outputs else DEFAULT_OUTPUTS
+    wrt = tuple(args.wrt.split(",")) if args.wrt else DEFAULT_WRT
+    sens = _run(sensitivity, params, args.v_in, outputs=outputs, wrt=wrt)
+    print(sens.report("elasticity"))
+    print()
+    print(sens.report("raw"))
+    if args.plot:
+        from . import plots
+
+        _run(plots.plot_tornado, sens, outputs[0], path=args.plot)
+        print(f"wrote {args.plot} (tornado chart of {outputs[0]})")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="impactsim", description="Differentiable model of a wet impact."
@@ -190,6 +207,14 @@ def main(argv: list[str] | None = None) -> None:
     p_track.add_argument("trajectory", help="CSV with the header t,s (seconds, metres)")
     p_track.add_argument("--out", default="return_map.csv", help="return-map CSV to write")
     p_track.set_defaults(func=cmd_track)
+    p_sens = sub.add_parser(
+        "sensitivity", parents=[common], help="exact derivatives of one impact's outputs"
+    )
+    p_sens.add_argument("--v-in", type=float, required=True, help="impact speed [m/s]")
+    p_sens.add_argument("--outputs", default="", help="comma-separated, e.g. v_out,loss_cap")
+    p_sens.add_argument("--wrt", default="", help="comma-separated Params fields, e.g. eps,Vt")
+    p_sens.add_argument("--plot", default="", help="write a tornado chart of the first output")
+    p_sens.set_defaults(func=cmd_sensitivity)
     args = parser.parse_args(argv)
     args.func(args)
 

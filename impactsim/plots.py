@@ -74,3 +74,31 @@ def _finish(fig, path):
         return fig
     fig.savefig(path, dpi=120)
     return None
+
+
+def plot_tornado(sens, output: str, path=None, title: str = ""):
+    """A tornado chart: the elasticities d ln y / d ln p of one output, largest on top.
+
+    **Arguments:**
+
+    - `sens`: a `Sensitivity`.
+    - `output`: the row to draw (one of `sens.outputs`).
+    - `path`, `title`: as for `plot_trajectory`.
+    """
+    if output not in sens.outputs:
+        raise ValueError(f"output {output!r} is not among {sens.outputs}")
+    row = np.asarray(sens.elasticity)[sens.outputs.index(output)]
+    keep = np.isfinite(row)
+    names = np.asarray(sens.wrt)[keep]
+    row = row[keep]
+    order = np.argsort(np.abs(row))
+    fig = Figure(figsize=(6, 0.45 * len(row) + 1.5))
+    ax = fig.subplots()
+    colours = ["tab:red" if x < 0 else "tab:blue" for x in row[order]]
+    ax.barh(np.arange(len(row)), row[order], color=colours)
+    ax.set_yticks(np.arange(len(row)), names[order])
+    ax.axvline(0.0, color="black", lw=0.8)
+    ax.set_xlabel(f"d ln({output}) / d ln(p)")
+    ax.set_title(title or f"sensitivity of {output}")
+    fig.tight_layout()
+    return _finish(fig, path)

@@ -1,6 +1,5 @@
 """jit, vmap and derivatives of `impact`; a second integrator (diffrax) and scipy agree."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,9 +31,13 @@ def test_jit_vmap_over_params_equals_python_loop():
 
 
 def _jacobian(p, v):
-    dyn, static = eqx.partition(p, eqx.is_array)
-    fn = lambda d: {k: getattr(im.impact(eqx.combine(d, static), v), k) for k in OUTPUTS}  # noqa: E731
-    return jax.jacfwd(fn)(dyn)
+    """Forward-mode Jacobian of OUTPUTS w.r.t. every float field, through the public
+    `sensitivity` (one compilation, shared by the two tests below)."""
+    sens = im.sensitivity(p, v, outputs=OUTPUTS, wrt=tuple(p.float_fields()))
+    return {
+        out: {name: sens.jacobian[i, j] for j, name in enumerate(sens.wrt)}
+        for i, out in enumerate(sens.outputs)
+    }
 
 
 def test_forward_gradients_match_central_differences():
@@ -47,7 +50,7 @@ def test_forward_gradients_match_central_differences():
         down = im.impact(p.replace(**{field: x0 - h}), v)
         for out in OUTPUTS:
             fd = (float(getattr(up, out)) - float(getattr(down, out))) / (2 * h)
-            ad = float(getattr(jac[out], field))
+            ad = float(jac[out][field])
             scale = max(abs(fd), 1e-3 * abs(float(getattr(im.impact(p, v), out))) / x0)
             assert abs(ad - fd) <= 1e-5 * scale, (field, out, ad, fd)
 
@@ -57,7 +60,7 @@ def test_reverse_mode_equals_forward_mode_and_is_finite_for_every_field():
     grad = jax.grad(lambda q: im.impact(q, v).v_out)(p)
     jac = _jacobian(p, v)["v_out"]
     for name in p.float_fields():
-        g, j = float(getattr(grad, name)), float(getattr(jac, name))
+        g, j = float(getattr(grad, name)), float(jac[name])
         assert np.isfinite(g)
         assert g == pytest.approx(j, rel=1e-10, abs=1e-300)
     dv = jax.grad(lambda v: im.impact(p, v).v_out)(v)
