@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .flight import METHODS, fall, rise
+from .flight import _check_method, fall, rise
 from .impact import ImpactResult, impact_masked, impact_with_segments
 from .params import Params, check_traced
 
@@ -82,8 +82,9 @@ class _Options(eqx.Module):
 def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     """From an apex at gap `apex` (if `alive`): fall, impact, rise to the next apex.
 
-    `v_spare` is a valid impact speed that stands in where the bounce does not happen, so
-    that masked members integrate an ordinary impact (never a degenerate one).
+    Where the bounce does not happen its phases are skipped; `v_spare`, a valid impact
+    speed, stands in for their input speeds (a skipped integrated fall reports speed 0,
+    which the impact would reject).
     """
     m, g = params.m, params.g
     height = apex - params.h_film
@@ -137,10 +138,21 @@ def _check_height(params: Params, H0, name="H0"):
         )
 
 
-def _check_options(rtol, atol, max_steps, flight_method, segments=False):
-    if flight_method not in METHODS:
-        raise ValueError(f"flight must be one of {METHODS}, got {flight_method!r}")
+def _check_options(params, rtol, atol, max_steps, flight_method, segments=False):
+    _check_method(params, flight_method, "flight")  # an unknown or impossible flight method
     return _Options(rtol, atol, max_steps, flight_method, segments)
+
+
+def _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=False):
+    """Validate a drop request; the arguments of `_drop_jit`."""
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
+    if not (isinstance(bounces, int | np.integer) and bounces > 0):
+        raise ValueError(f"bounces must be a positive int, got {bounces!r}")
+    _check_drop_params(params)
+    _check_height(params, H0)
+    opts = _check_options(params, rtol, atol, max_steps, flight, segments)
+    return params, jnp.asarray(H0, jnp.float64), int(bounces), opts
 
 
 @eqx.filter_jit
@@ -203,14 +215,7 @@ def drop(
 
     A `DropResult`.
     """
-    if not isinstance(params, Params):
-        raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
-    if not (isinstance(bounces, int | np.integer) and bounces > 0):
-        raise ValueError(f"bounces must be a positive int, got {bounces!r}")
-    _check_drop_params(params)
-    _check_height(params, H0)
-    opts = _check_options(rtol, atol, max_steps, flight)
-    return _drop_jit(params, jnp.asarray(H0, jnp.float64), int(bounces), opts)
+    return _drop_jit(*_prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight))
 
 
 _RETURN_MAP_CHUNK = 16  # concrete inputs go through in chunks of one shape: one compilation
@@ -272,5 +277,5 @@ def return_map(
             raise ValueError(f"E_n must be finite and > 0 J, got {arr!r}")
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
             _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
-    opts = _check_options(rtol, atol, max_steps, flight)
+    opts = _check_options(params, rtol, atol, max_steps, flight)
     return _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)

@@ -113,11 +113,11 @@ class FlightEnd(eqx.Module):
     num_steps: Int[Array, "*batch"]
 
 
-def _check_method(params: Params, method: str) -> str:
+def _check_method(params: Params, method: str, name: str = "method") -> str:
     if params.geometry != "sphere-plate":
         raise ValueError("a flight needs geometry='sphere-plate' (two grains do not fly apart)")
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise ValueError(f"{name} must be one of {METHODS}, got {method!r}")
     if method == "auto":
         return "closed-form" if params.drag == "stokes" else "integrated"
     if method == "closed-form" and params.drag != "stokes":

@@ -144,6 +144,8 @@ def _impact_floats(
     # 3. Coast out of the overlap once the clamp has let go (clamped law only). The elastic
     #    energy still stored at release cannot push the grain any more: it is dissipated.
     released = in_contact & ~caught_on_plate
+    coast_L = jnp.where(xi_end > 0, xi_end, overlap_unit)
+    coast_V = jnp.where(contact.v > 0, contact.v, speed_touch)
     if params.clamp:
         in_coast = released & (xi_end > 0)
         coast = run_phase(
@@ -151,8 +153,8 @@ def _impact_floats(
             jnp.minimum(contact.s, 0.0),
             contact.v,
             coef,
-            jnp.where(xi_end > 0, xi_end, overlap_unit),
-            jnp.where(contact.v > 0, contact.v, speed_touch),
+            coast_L,
+            coast_V,
             v_floor,
             ~in_coast | masked,
             **opts,
@@ -173,12 +175,13 @@ def _impact_floats(
     in_withdrawal = left_contact & bridge
     slow_exit = in_withdrawal & (v_left <= v_floor)  # nothing left to climb with
     in_withdrawal = in_withdrawal & ~slow_exit
+    withdrawal_L = jnp.where(bridge, coef.s_c, params.R)
     withdrawal = run_phase(
         WITHDRAWAL,
         jnp.zeros_like(v_in),
         jnp.where(in_withdrawal, v_left, v_in),
         coef,
-        jnp.where(bridge, coef.s_c, params.R),
+        withdrawal_L,
         v_in,
         v_floor,
         ~in_withdrawal | masked,
@@ -254,20 +257,12 @@ def _impact_floats(
     rows = [  # (start, s0, v0, L, V, duration, active)
         (zero, film, -v_in, film, v_in, approach.duration, has_film),
         (t_touch, zero, v_touch, overlap_unit, speed_touch, contact.duration, in_contact),
-        (
-            t_release,
-            jnp.minimum(contact.s, 0.0),
-            contact.v,
-            jnp.where(xi_end > 0, xi_end, overlap_unit),
-            jnp.where(contact.v > 0, contact.v, speed_touch),
-            coast_time,
-            in_coast,
-        ),
+        (t_release, jnp.minimum(contact.s, 0.0), contact.v, coast_L, coast_V, coast_time, in_coast),
         (
             t_release + coast_time,
             zero,
             v_left,
-            jnp.where(bridge, coef.s_c, params.R),
+            withdrawal_L,
             v_in,
             withdrawal.duration,
             in_withdrawal,

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .drop import DropResult, _check_drop_params, _check_height, _check_options, _drop_jit
+from .drop import DropResult, _drop_jit, _prepare_drop
 from .flight import _check_method, fall, stokes_path
 from .impact import SEGMENT_PHASES
 from .params import Params
@@ -129,12 +129,8 @@ def trajectory(
         raise ValueError(f"fps = {fps!r} must be finite and > 0")
     if not np.isfinite(t0):
         raise ValueError(f"t0 = {t0!r} must be finite")
-    if not (isinstance(bounces, int | np.integer) and bounces > 0):
-        raise ValueError(f"bounces must be a positive int, got {bounces!r}")
-    _check_drop_params(params)
-    _check_height(params, H0)
-    opts = _check_options(1e-10, 1e-10, 16384, flight, segments=True)
-    result, seg = _drop_jit(params, jnp.asarray(H0, jnp.float64), int(bounces), opts)
+    request = _prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, flight, segments=True)
+    result, seg = _drop_jit(*request)
     method = _check_method(params, flight)
     m, g = float(params.m), float(params.g)
     coef_flight = Coefficients.for_flight(params)
@@ -158,7 +154,7 @@ def trajectory(
                 return np.asarray(s), np.asarray(v)
             return _sample(flight_law, coef_flight, s0, v0, max(abs(s0), 1e-6), 1.0, dt)
 
-        pieces.append((1, start, end, evaluate))
+        pieces.append((SEGMENTS.index("flight"), start, end, evaluate))
 
     t_stop = 0.0
     for n in range(n_imp):
@@ -173,7 +169,8 @@ def trajectory(
             def evaluate(dt, law=phase.law, args=args):
                 return _sample(law, coef_impact, *args, dt)
 
-            pieces.append((2 + i, start, start + float(seg["duration"][n, i]), evaluate))
+            code = SEGMENTS.index(phase.name)
+            pieces.append((code, start, start + float(seg["duration"][n, i]), evaluate))
         t_stop = t_impact[n] + float(impacts.t_end[n])
         if stuck[n]:
             break

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim.drop import _check_options, _drop_jit
+from impactsim.drop import _drop_jit, _prepare_drop
 from impactsim.impact import SEGMENT_PHASES
 from impactsim.phases import Coefficients
 from impactsim.trajectory import SEGMENTS, _sample, trajectory
@@ -22,8 +22,7 @@ def test_sampled_phases_end_where_the_next_one_starts():
     duration lands on the next phase's start state, and the withdrawal on rupture: the
     trajectory sampler and the event-driven phase machine agree."""
     p = FILM
-    opts = _check_options(1e-10, 1e-10, 16384, "auto", segments=True)
-    d, seg = _drop_jit(p, jnp.float64(0.02), BOUNCES, opts)
+    d, seg = _drop_jit(*_prepare_drop(p, 0.02, BOUNCES, 1e-10, 1e-10, 16384, "auto", True))
     assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9  # a wet drop with a film
     coef = Coefficients.from_params(p)
     seg = {k: np.asarray(v) for k, v in seg.items()}
