@@ -7,6 +7,7 @@ jax.config.update("jax_enable_x64", True)
 
 from . import closed_forms, forces  # noqa: E402
 from .drop import DropResult, drop, return_map  # noqa: E402
+from .fitting import FitError, FitResult, Prior, fit_return_map  # noqa: E402
 from .impact import ImpactResult, impact  # noqa: E402
 from .params import Params  # noqa: E402
 from .restitution import alpha_closed_form, alpha_from_eps, restitution_of_alpha  # noqa: E402
@@ -14,9 +15,15 @@ from .returnmap import ReturnMap  # noqa: E402
 from .sensitivity import Sensitivity, sensitivity  # noqa: E402
 from .tracking import apex_energies, fit_flights, from_bounce_times  # noqa: E402
 from .trajectory import Trajectory, trajectory  # noqa: E402
+from .trajectory_fit import fit_trajectory  # noqa: E402
 
 __all__ = [
     "DropResult",
+    "FitError",
+    "FitResult",
+    "Prior",
+    "fit_return_map",
+    "fit_trajectory",
     "ImpactResult",
     "ReturnMap",
     "Sensitivity",

@@ -1,5 +1,7 @@
 """Command line: `impactsim reproduce`, `impactsim impact --v-in 0.6 --set eps=0.8`,
-`impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`."""
+`impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`,
+`impactsim fit fits/paper-like/fit.toml` or `impactsim fit DATA.csv --free eps,Vt --set eta=0.01`,
+`impactsim sensitivity --v-in 0.6`."""
 
 from __future__ import annotations
 
@@ -80,9 +82,11 @@ def _run(fn, *args, **kwargs):
     import equinox as eqx
     import jax
 
+    from .fitting import FitError
+
     try:
         return fn(*args, **kwargs)
-    except (ValueError, OSError) as error:
+    except (ValueError, OSError, FitError) as error:
         raise SystemExit(f"error: {error}") from None
     except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError) as error:
         first = str(error).strip().splitlines()
@@ -175,6 +179,86 @@ def cmd_sensitivity(args) -> None:
         print(f"wrote {args.plot} (tornado chart of {outputs[0]})")
 
 
+def _pairs(items: list[str], what: str) -> dict[str, list[float]]:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            numbers = [float(x) for x in value.split(",")]
+        except ValueError:
+            numbers = None
+        if not sep or not name.strip() or not numbers:
+            raise SystemExit(f"{what} expects NAME=NUMBER[,NUMBER], got {item!r}")
+        out[name.strip()] = numbers
+    return out
+
+
+def _fit_spec(args):
+    """A `FitSpec` from a fit.toml, or from a return-map CSV and the options."""
+    from .fitfile import FitSpec, load_fit_file
+    from .returnmap import ReturnMap
+
+    if args.source.endswith(".toml"):
+        if args.free or args.prior or args.start or args.set:
+            raise SystemExit(
+                "error: with a fit.toml, give --free/--set/--prior/--start in the file"
+            )
+        return _run(load_fit_file, args.source)
+    data = _run(ReturnMap.read_csv, args.source)
+    free = tuple(x.strip() for x in (args.free or "eps,Vt,delta").split(",") if x.strip())
+    priors = {}
+    for name, numbers in _pairs(args.prior, "--prior").items():
+        if len(numbers) != 2:
+            raise SystemExit(f"--prior {name} expects MEAN,SD")
+        priors[name] = tuple(numbers)
+    start = {}
+    for name, numbers in _pairs(args.start, "--start").items():
+        if len(numbers) != 1:
+            raise SystemExit(f"--start {name} expects one number")
+        start[name] = numbers[0]
+    return FitSpec(args.source, args.source, data, _params(args), free, None, priors, start, {})
+
+
+def cmd_fit(args) -> None:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from . import plots
+    from .drop import return_map
+
+    spec = _fit_spec(args)
+    print(f"fitting {spec.title}: free {', '.join(spec.free)}")
+    print("(the first fit in a process compiles the model: about a minute on 2 cores)")
+    fit = _run(spec.run)
+    print(fit.report())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = fit.to_dict()
+    summary["title"] = spec.title
+    summary["source"] = spec.path
+    summary["comment"] = {name: data.comment for name, data in fit.data.items()}
+    (out / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+    written = [out / "result.json"]
+    if not args.no_plot:
+        fitted = fit.params if isinstance(fit.params, dict) else {"data": fit.params}
+        curves = {}
+        for name, data in fit.data.items():
+            p = fitted[name]
+            E_n = np.asarray(data.E_n)
+            lowest = float(p.m * p.g * p.h_film) * (1 + 1e-9) + 1e-15
+            grid = np.linspace(max(E_n.min() * 0.8, lowest), E_n.max() * 1.05, 48)
+            curves[name] = (grid, np.asarray(_run(return_map, p, grid)))
+        synthetic = any("SYNTHETIC" in d.comment.upper() for d in fit.data.values())
+        title = spec.title + (
+            " [SYNTHETIC data]" if synthetic and "SYNTHETIC" not in spec.title.upper() else ""
+        )
+        plots.plot_fit(fit, curves, out / "fit.png", title=title)
+        written.append(out / "fit.png")
+    print("wrote " + " and ".join(str(p) for p in written))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="impactsim", description="Differentiable model of a wet impact."
@@ -207,6 +291,20 @@ def main(argv: list[str] | None = None) -> None:
     p_track.add_argument("trajectory", help="CSV with the header t,s (seconds, metres)")
     p_track.add_argument("--out", default="return_map.csv", help="return-map CSV to write")
     p_track.set_defaults(func=cmd_track)
+    p_fit = sub.add_parser(
+        "fit", parents=[common], help="fit eps, Vt, delta to a return map (or a fit.toml)"
+    )
+    p_fit.add_argument("source", help="fit.toml, or a return-map CSV (E_n,E_next[,sigma])")
+    p_fit.add_argument("--free", help="comma-separated fields to fit (default eps,Vt,delta)")
+    p_fit.add_argument(
+        "--prior", action="append", default=[], metavar="NAME=MEAN,SD", help="Gaussian prior"
+    )
+    p_fit.add_argument(
+        "--start", action="append", default=[], metavar="NAME=VALUE", help="starting value"
+    )
+    p_fit.add_argument("--out", default=".", help="folder for result.json and fit.png")
+    p_fit.add_argument("--no-plot", action="store_true", help="skip fit.png")
+    p_fit.set_defaults(func=cmd_fit)
     p_sens = sub.add_parser(
         "sensitivity", parents=[common], help="exact derivatives of one impact's outputs"
     )

@@ -69,6 +69,54 @@ def plot_return_map(E_n, E_next, sigma=None, model=None, path=None, title: str =
     return _finish(fig, path)
 
 
+def plot_fit(fit, curves=None, path=None, title: str = ""):
+    """A fitted return map: data with error bars, the fitted model, and the residuals.
+
+    **Arguments:**
+
+    - `fit`: a `FitResult`.
+    - `curves`: optional `{set name: (E, E_next)}` model curves on fine grids [J] (the
+      caller evaluates `return_map` at `fit.params`); without them the model is drawn
+      at the data points only.
+    - `path`, `title`: as for `plot_trajectory`.
+    """
+    fig = Figure(figsize=(6.5, 6.5))
+    ax, ax_res = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1.3))
+    top = 0.0
+    for k, (name, data) in enumerate(fit.data.items()):
+        colour = f"C{k}"
+        E_n, E_next = np.asarray(data.E_n) * 1e6, np.asarray(data.E_next) * 1e6
+        sigma = None if data.sigma is None else np.asarray(data.sigma)
+        model = np.asarray(fit.model[name]) * 1e6
+        label = name if len(fit.data) > 1 else "data"
+        yerr = None if sigma is None else sigma * 1e6
+        ax.errorbar(E_n, E_next, yerr=yerr, fmt="o", ms=4, color=colour, label=label)
+        if curves is not None and name in curves:
+            E, E_model = (np.asarray(x) * 1e6 for x in curves[name])
+            ax.plot(
+                E, E_model, "-", color=colour, label=f"fit ({name})" if len(fit.data) > 1 else "fit"
+            )
+        else:
+            ax.plot(E_n, model, "x", color=colour, label="fit at the data")
+        scale = sigma * 1e6 if sigma is not None else np.full(len(E_n), 1.0)
+        ax_res.axhline(0.0, color="grey", lw=0.8)
+        ax_res.plot(E_n, (E_next - model) / scale, "o", ms=4, color=colour)
+        top = max(top, E_n.max(), E_next.max())
+    top *= 1.05
+    ax.plot([0, top], [0, top], ":", color="grey", label="E_n+1 = E_n")
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
+    ax.set_ylabel("E_n+1 [uJ]")
+    ax.legend(loc="upper left")
+    ax_res.set_xlabel("E_n [uJ]")
+    ax_res.set_ylabel("(data - fit) / sigma" if fit.absolute_sigma else "data - fit [uJ]")
+    values = ", ".join(f"{n} = {v:.4g} +/- {fit.stderr[n]:.2g}" for n, v in fit.values.items())
+    ax.set_title(title or "return-map fit", fontsize=10)
+    fig.suptitle(values, fontsize=8, y=0.995)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
 def _finish(fig, path):
     if path is None:
         return fig

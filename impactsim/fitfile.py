@@ -1,0 +1,155 @@
+"""Fit definitions as files: `fit.toml` next to its data (the folders under `fits/`).
+
+```toml
+title = "paper-like (SYNTHETIC)"
+data = "return_map.csv"            # a ReturnMap CSV, relative to this file
+free = ["eps", "Vt", "delta"]
+
+[params]                            # fixed values, and the start of the free ones
+eta = 1.0e-3
+
+[start]                             # optional: starting values that differ from [params]
+eps = 0.7
+
+[priors]                            # optional: Gaussian priors, [mean, sd]
+Vt = [0.25, 0.06]
+```
+
+A global fit lists its data sets instead of `data`, each with its own `[sets.NAME.params]`
+(merged over the top-level `[params]`), and names the parameters they share:
+
+```toml
+free = ["eps", "Vt"]
+shared = ["eps"]
+[sets.water]
+data = "water.csv"
+[sets.oil]
+data = "oil.csv"
+params = { eta = 0.02, gamma = 0.021 }
+```
+
+Every error is a `ValueError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+
+from .params import FIELD_RANGES, Params
+from .returnmap import ReturnMap
+
+_TOP_KEYS = {"title", "data", "free", "shared", "params", "start", "priors", "sets", "fit"}
+_STATIC_KEYS = {"geometry", "clamp", "drag", "bridge"}
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSpec:
+    """A fit read from a file: the arguments of `fit_return_map`, and a title."""
+
+    path: str
+    title: str
+    data: ReturnMap | dict[str, ReturnMap]
+    params: Params | dict[str, Params]
+    free: tuple[str, ...]
+    shared: tuple[str, ...] | None
+    priors: dict[str, tuple[float, float]]
+    start: dict[str, float]
+    options: dict
+
+    def run(self, **overrides):
+        """`fit_return_map` with this file's arguments (keywords override them)."""
+        from .fitting import fit_return_map
+
+        kwargs = dict(shared=self.shared, priors=self.priors, start=self.start, **self.options)
+        kwargs.update(overrides)
+        return fit_return_map(self.data, self.params, self.free, **kwargs)
+
+
+def _params_from(table: dict, where: str) -> Params:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table of parameter values")
+    unknown = set(table) - set(FIELD_RANGES) - _STATIC_KEYS
+    if unknown:
+        raise ValueError(f"{where}: unknown parameter(s) {sorted(unknown)}")
+    values = {}
+    for key, value in table.items():
+        if key in FIELD_RANGES:
+            if not isinstance(value, int | float) or isinstance(value, bool):
+                raise ValueError(f"{where}.{key} must be a number, got {value!r}")
+            values[key] = float(value)
+        else:
+            values[key] = value
+    try:
+        return Params(**values)
+    except ValueError as error:
+        raise ValueError(f"{where}: {error}") from None
+
+
+def _names(value, where: str) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{where} must be a list of parameter names, got {value!r}")
+    return tuple(value)
+
+
+def load_fit_file(path: str | os.PathLike) -> FitSpec:
+    """Read a `fit.toml` (format in this module's docstring) and its data files."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            spec = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{path}: not valid TOML: {error}") from None
+    unknown = set(spec) - _TOP_KEYS
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
+    folder = os.path.dirname(os.path.abspath(path))
+
+    def read(name, where):
+        if not isinstance(name, str):
+            raise ValueError(f"{path}: {where} must be a file name, got {name!r}")
+        return ReturnMap.read_csv(os.path.join(folder, name))
+
+    if "free" not in spec:
+        raise ValueError(f"{path}: 'free' is missing (the parameters to fit)")
+    free = _names(spec["free"], f"{path}: free")
+    base = spec.get("params", {})
+    if ("data" in spec) == ("sets" in spec):
+        raise ValueError(f"{path}: give either 'data' (one data set) or [sets.NAME] tables")
+    if "data" in spec:
+        data = read(spec["data"], "data")
+        params = _params_from(base, f"{path}: [params]")
+    else:
+        sets = spec["sets"]
+        if not isinstance(sets, dict) or not sets:
+            raise ValueError(f"{path}: [sets] must hold at least one [sets.NAME] table")
+        data, params = {}, {}
+        for name, table in sets.items():
+            where = f"{path}: [sets.{name}]"
+            if not isinstance(table, dict) or "data" not in table:
+                raise ValueError(f"{where} needs a 'data' file")
+            extra = set(table) - {"data", "params"}
+            if extra:
+                raise ValueError(f"{where}: unknown key(s) {sorted(extra)}")
+            data[name] = read(table["data"], f"[sets.{name}].data")
+            params[name] = _params_from({**base, **table.get("params", {})}, where + ".params")
+    shared = _names(spec["shared"], f"{path}: shared") if "shared" in spec else None
+    priors = {}
+    for key, value in spec.get("priors", {}).items():
+        if not (isinstance(value, list) and len(value) == 2):
+            raise ValueError(f"{path}: priors.{key} must be [mean, sd], got {value!r}")
+        priors[key] = (float(value[0]), float(value[1]))
+    start = {}
+    for key, value in spec.get("start", {}).items():
+        if not isinstance(value, int | float):
+            raise ValueError(f"{path}: start.{key} must be a number, got {value!r}")
+        start[key] = float(value)
+    options = dict(spec.get("fit", {}))
+    allowed = {"tol", "fit_steps", "rtol", "atol", "max_steps", "profiles"}
+    if set(options) - allowed:
+        raise ValueError(f"{path}: [fit] accepts {sorted(allowed)}, got {sorted(options)}")
+    title = spec.get("title", os.path.basename(folder))
+    return FitSpec(path, str(title), data, params, free, shared, priors, start, options)

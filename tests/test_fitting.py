@@ -1,0 +1,226 @@
+"""Fits of eps, Vt, delta through the simulator: coverage, convergence, identification, errors.
+
+All data here are SYNTHETIC: the model's own return map plus Gaussian noise. Every fit in
+this file has at most 16 points and 4 free entries, so one compiled solver serves them all.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim.cli import main
+from impactsim.fitfile import load_fit_file
+from impactsim.fitting import FitError, fit_return_map, to_unconstrained
+
+SIGMA = 5e-9  # J per apex energy
+WATER = im.Params()
+OIL = im.Params(eta=0.01, gamma=0.021)  # a 10 mPa s silicone oil
+WATER_E = np.linspace(0.5e-6, 2.4e-6, 15)
+OIL_E = np.linspace(0.6e-6, 4e-6, 15)
+N_SEEDS = 50
+# 68.3% coverage over 50 seeds: binomial sd 0.066, accepted within 3 sd
+COVERAGE = (0.683 - 3 * 0.066, 0.683 + 3 * 0.066)
+
+
+@pytest.fixture(scope="module")
+def clean_maps():
+    return {
+        "water": np.asarray(im.return_map(WATER, WATER_E)),
+        "oil": np.asarray(im.return_map(OIL, OIL_E)),
+    }
+
+
+def noisy(E_n, E_next, seed, sigma=SIGMA):
+    rng = np.random.default_rng(seed)
+    n = len(E_n)
+    return im.ReturnMap(E_n, E_next + sigma * rng.standard_normal(n), np.full(n, sigma))
+
+
+def _coverage(truth, fits, names):
+    for name in names:
+        z = np.array(
+            [(f.values[name] - float(getattr(truth, name))) / f.stderr[name] for f in fits]
+        )
+        inside = np.mean(np.abs(z) < 1)
+        assert COVERAGE[0] <= inside <= COVERAGE[1], (name, inside)
+        assert abs(np.mean(z)) < 0.5, (name, np.mean(z))  # no bias beyond a half error bar
+
+
+def test_water_coverage_of_eps_and_vt(clean_maps):
+    """delta fixed (water does not identify it): eps and Vt within 1 sigma ~68% of seeds."""
+    start = WATER.replace(eps=0.75, Vt=0.15)
+    fits = [
+        fit_return_map(noisy(WATER_E, clean_maps["water"], seed), start, ("eps", "Vt"))
+        for seed in range(N_SEEDS)
+    ]
+    _coverage(WATER, fits, ("eps", "Vt"))
+    assert all(f.converged for f in fits)
+
+
+def test_oil_coverage_of_all_three(clean_maps):
+    """All three free in the oil, with the bridge volume measured independently (a prior
+    whose mean scatters like a measurement): each within 1 sigma ~68% of seeds."""
+    start = OIL.replace(eps=0.75, Vt=0.15, delta=3e-6)
+    fits = []
+    for seed in range(N_SEEDS):
+        rng = np.random.default_rng(10_000 + seed)
+        prior = (0.25 + 0.06 * rng.standard_normal(), 0.06)
+        data = noisy(OIL_E, clean_maps["oil"], seed)
+        fits.append(fit_return_map(data, start, priors={"Vt": prior}, profiles=()))
+    _coverage(OIL, fits, ("eps", "Vt", "delta"))
+
+
+@pytest.mark.parametrize("case", ["water", "oil"])
+def test_converges_from_poor_starting_points(clean_maps, case):
+    """eps = 0.5, Vt ten times small, delta a hundred times large: back to the truth."""
+    truth, E_n = (WATER, WATER_E) if case == "water" else (OIL, OIL_E)
+    data = noisy(E_n, clean_maps[case], seed=7)
+    start = truth.replace(eps=0.5, Vt=0.025, delta=1e-4)
+    fit = fit_return_map(data, start, priors={"Vt": (0.25, 0.06)}, profiles=())
+    assert fit.converged and fit.chi2 < fit.dof + 4 * math.sqrt(2 * fit.dof)
+    for name in ("eps", "Vt"):
+        assert abs(fit.values[name] - float(getattr(truth, name))) < 3 * fit.stderr[name]
+    if case == "oil":  # noise-free data identify all three: the truth to solver accuracy
+        exact = im.ReturnMap(E_n, clean_maps[case], np.full(len(E_n), SIGMA))
+        fit = fit_return_map(exact, truth.replace(eps=0.5, Vt=0.025, delta=1e-4), profiles=())
+        for name in ("eps", "Vt", "delta"):
+            assert fit.values[name] == pytest.approx(float(getattr(truth, name)), rel=1e-4)
+
+
+def test_water_flags_delta_and_oil_does_not():
+    """The shipped SYNTHETIC data sets (fits/): with water delta is flagged and its profile
+    stays open; the oil pins it, with a closed likelihood-ratio interval around the truth."""
+    # the water half: test_cli_fits_the_paper_like_file_and_writes_result_and_plot
+    oil = load_fit_file("fits/silicone-oil/fit.toml").run()
+    assert oil.warnings() == []
+    lo, hi = oil.profiles["delta"].interval
+    assert lo < 1e-6 < hi and hi / lo < 3
+    # the profile interval and the curvature error agree where delta is identified
+    se_log = float(oil.stderr_log[oil.names.index("delta")])
+    assert math.log(hi / lo) / 2 == pytest.approx(se_log, rel=0.25)
+
+
+def test_jacobian_and_loss_gradient_match_central_differences(clean_maps):
+    """The Jacobian behind the fit (forward mode through the simulator) and the loss
+    gradient 2 J^T r against central differences of the public return_map, in the fit's
+    own coordinates, at a point off the optimum (a fit stopped early by a loose tol)."""
+    data = noisy(OIL_E, clean_maps["oil"], seed=3)
+    rough = fit_return_map(data, OIL.replace(eps=0.7, Vt=0.12, delta=4e-6), tol=0.5, profiles=())
+    z = np.array([to_unconstrained(n, v) for n, v in rough.values.items()])
+
+    def residuals(z):
+        p = OIL.replace(eps=1 / (1 + math.exp(-z[0])), Vt=math.exp(z[1]), delta=math.exp(z[2]))
+        return (np.asarray(im.return_map(p, OIL_E)) - np.asarray(data.E_next)) / SIGMA
+
+    h = 1e-5
+    steps = [h * e for e in np.eye(3)]
+    fd = np.stack([(residuals(z + d) - residuals(z - d)) / (2 * h) for d in steps], 1)
+    J, r = np.asarray(rough.jacobian), np.asarray(rough.residuals)
+    np.testing.assert_allclose(J, fd, rtol=0, atol=1e-5 * np.abs(fd).max())
+    np.testing.assert_allclose(r, residuals(z), rtol=1e-9, atol=1e-6)
+    loss = [np.sum(residuals(z + d) ** 2) - np.sum(residuals(z - d) ** 2) for d in steps]
+    grad_fd = np.array(loss) / (2 * h)
+    grad = 2 * J.T @ r
+    assert np.linalg.norm(grad) > 10  # off the optimum: a gradient worth checking
+    np.testing.assert_allclose(grad, grad_fd, rtol=1e-5, atol=1e-5 * np.abs(grad_fd).max())
+
+
+def test_prior_combines_like_an_independent_measurement(clean_maps):
+    """With a Gaussian prior mu +- s on Vt, the fitted Vt is the inverse-variance mean of
+    the data's own estimate and mu (exact for a linear model; here to 5% of an error)."""
+    data = noisy(WATER_E, clean_maps["water"], seed=11)
+    free = ("eps", "Vt")
+    alone = fit_return_map(data, WATER, free)
+    v_d, s_d = alone.values["Vt"], alone.stderr["Vt"]
+    mu, s_p = v_d + s_d, s_d  # a measurement one error bar away: the linear regime
+    both = fit_return_map(data, WATER, free, priors={"Vt": (mu, s_p)})
+    w_d, w_p = 1 / s_d**2, 1 / s_p**2
+    expected = (w_d * v_d + w_p * mu) / (w_d + w_p)
+    expected_se = 1 / math.sqrt(w_d + w_p)
+    assert both.values["Vt"] == pytest.approx(expected, abs=0.05 * expected_se)
+    assert both.stderr["Vt"] == pytest.approx(expected_se, rel=0.05)
+    assert both.chi2_prior > 0 and f"prior {mu:g} +/- {s_p:g}" in both.report()
+
+
+def test_global_fit_shares_eps_between_liquids(clean_maps):
+    """Water and oil, eps shared, Vt per liquid: the shared eps is the inverse-variance
+    mean of the two single-liquid fits (exact for a linear model; here to 10% of an error)."""
+    water = noisy(WATER_E[::2], clean_maps["water"][::2], seed=21)
+    oil = noisy(OIL_E[::2], clean_maps["oil"][::2], seed=22)
+    free = ("eps", "Vt")
+    singles = {
+        "water": fit_return_map(water, WATER, free),
+        "oil": fit_return_map(oil, OIL, free),
+    }
+    both = fit_return_map(
+        {"water": water, "oil": oil}, {"water": WATER, "oil": OIL}, free, shared=("eps",)
+    )
+    assert both.names == ("eps", "Vt[water]", "Vt[oil]")
+    w = {k: 1 / f.stderr["eps"] ** 2 for k, f in singles.items()}
+    expected = sum(w[k] * singles[k].values["eps"] for k in w) / sum(w.values())
+    assert both.values["eps"] == pytest.approx(expected, abs=0.1 / math.sqrt(sum(w.values())))
+    assert both.stderr["eps"] == pytest.approx(1 / math.sqrt(sum(w.values())), rel=0.1)
+    assert set(both.params) == {"water", "oil"}
+    assert float(both.params["oil"].eta) == 0.01
+
+
+def test_failures_say_why(clean_maps):
+    data = noisy(WATER_E, clean_maps["water"], seed=1)
+    with pytest.raises(FitError, match="captures every bounce"):
+        fit_return_map(data, WATER.replace(eps=0.05), ("eps", "Vt"))
+    # water (seed 7), from a start whose bridge captures most bounces: the trust region
+    # stalls on the capture threshold (the model jumps to 0 there)
+    stalls = noisy(WATER_E, clean_maps["water"], seed=7)
+    start = WATER.replace(eps=0.5, Vt=2.5, delta=1e-4)
+    with pytest.raises(FitError, match="no convergence within 200"):
+        fit_return_map(stalls, start, priors={"Vt": (0.25, 0.06)}, profiles=())
+    with pytest.raises(ValueError, match="not finite"):
+        im.ReturnMap(WATER_E, np.r_[clean_maps["water"][:-1], np.nan], np.full(15, SIGMA))
+    with pytest.raises(ValueError, match="unknown parameter 'colour'"):
+        fit_return_map(data, WATER, ("eps", "colour"))
+    with pytest.raises(ValueError, match="not a free parameter"):
+        fit_return_map(data, WATER, ("eps",), priors={"Vt": (0.25, 0.06)})
+    with pytest.raises(ValueError, match="cannot be freed from 0"):
+        fit_return_map(data, WATER.replace(Vt=0.0), ("eps", "Vt"))
+    with pytest.raises(ValueError, match="sd > 0"):
+        fit_return_map(data, WATER, ("eps", "Vt"), priors={"Vt": (0.25, 0.0)})
+
+
+def test_cli_fits_the_paper_like_file_and_writes_result_and_plot(capsys, tmp_path):
+    main(["fit", "fits/paper-like/fit.toml", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert "[[Variables]]" in out and "[[Correlations]]" in out and "WARNING: delta" in out
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert set(result["values"]) == {"eps", "Vt", "delta"}
+    assert result["values"]["eps"] == pytest.approx(0.82, abs=3 * result["stderr"]["eps"])
+    assert "SYNTHETIC" in result["comment"]["data"]
+    assert any(w.startswith("delta is poorly identified") for w in result["warnings"])
+    assert result["profiles"]["delta"]["interval"] == [None, None]  # open both ways
+    assert (tmp_path / "fit.png").stat().st_size > 10_000
+
+
+def test_cli_fits_a_csv_with_options(capsys, tmp_path):
+    main(
+        [
+            "fit",
+            "fits/silicone-oil/return_map.csv",
+            "--free",
+            "eps,Vt",
+            "--set",
+            "eta=0.01",
+            "--set",
+            "gamma=0.021",
+            "--prior",
+            "Vt=0.25,0.06",
+            "--out",
+            str(tmp_path),
+            "--no-plot",
+        ]
+    )
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["priors"] == {"Vt": [0.25, 0.06]} and result["converged"]
+    with pytest.raises(SystemExit, match="NAME=NUMBER"):
+        main(["fit", "fits/silicone-oil/return_map.csv", "--prior", "Vt"])
