@@ -36,6 +36,7 @@ from .returnmap import ReturnMap
 
 FIELDS = tuple(FIELD_RANGES)  # every float field of Params, in declaration order
 DEFAULT_FREE = ("eps", "Vt", "delta")
+LOSSES = ("linear", "soft_l1", "huber", "cauchy")  # as in scipy.optimize.least_squares
 POINT_BUCKET = 16  # data points are padded to a multiple of this (one compilation)
 ENTRY_BUCKET = 4  # free entries are padded to a multiple of this
 Z_LIMIT = 30.0  # |z| bound: exp(+-30) and sigmoid(+-30) stay finite and in range
@@ -122,6 +123,52 @@ class _Arrays(eqx.Module):
     upper: Float[Array, " entries"]  # each entry's upper bound (inf: log map)
     prior_mean: Float[Array, " entries"]
     prior_inv_sd: Float[Array, " entries"]  # 0: no prior
+    loss: Int[Array, ""]  # index into LOSSES
+    f_scale: Float[Array, ""]  # where a robust loss turns over, in units of sigma
+
+
+def robust_residuals(r, loss, f_scale):
+    """Residuals r~ with sum r~^2 = sum f^2 rho((r / f)^2): the robust losses of
+    `scipy.optimize.least_squares` as a least-squares problem (so the same Levenberg-Marquardt
+    minimises them). Written r~ = r sqrt(rho(u) / u), u = (r / f)^2, with rho(u) / u in a
+    form that is smooth (and 1) at u = 0.
+
+    **Arguments:**
+
+    - `r`: the weighted residuals (model - data) / sigma.
+    - `loss`: index into `LOSSES` (traced: a change of loss does not recompile).
+    - `f_scale`: the residual size where the loss turns from quadratic to robust.
+    """
+    u = (r / f_scale) ** 2
+    big = jnp.where(u > 1, u, 1.0)
+    small = jnp.where(u > 1e-6, u, 1e-6)
+    ratio = jnp.select(
+        [loss == 1, loss == 2, loss == 3],
+        [
+            2.0 / (jnp.sqrt(1.0 + u) + 1.0),  # soft_l1: 2 (sqrt(1 + u) - 1) / u
+            jnp.where(u > 1, (2.0 * jnp.sqrt(big) - 1.0) / big, 1.0),  # huber
+            jnp.where(u > 1e-6, jnp.log1p(small) / small, 1.0 - u / 2),  # cauchy
+        ],
+        jnp.ones_like(u),  # linear
+    )
+    return r * jnp.sqrt(ratio)
+
+
+def plain_residuals(robust, loss: str, f_scale: float) -> np.ndarray:
+    """The inverse of `robust_residuals` (numpy): rho is increasing, so r follows from
+    r~^2 = f^2 rho(u), u = (r / f)^2, with the sign of r~."""
+    c = (np.asarray(robust) / f_scale) ** 2
+    if loss == "linear":
+        u = c
+    elif loss == "soft_l1":
+        u = (c / 2 + 1) ** 2 - 1
+    elif loss == "huber":
+        u = np.where(c <= 1, c, ((c + 1) / 2) ** 2)
+    elif loss == "cauchy":
+        u = np.expm1(c)
+    else:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    return np.sign(robust) * f_scale * np.sqrt(u)
 
 
 def _point_fields(z, arrays: _Arrays) -> dict:
@@ -147,16 +194,18 @@ def _model(z, arrays: _Arrays, statics: dict, opts: _Options):
 
 
 def _residuals(z, args):
+    """The residuals the solver minimises: robust-transformed data rows, then priors."""
     arrays, statics, opts = args
     data = arrays.weight * (_model(z, arrays, statics, opts) - arrays.E_next)
     natural = _natural(z, arrays.upper)
     prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
-    return jnp.concatenate([data, prior])
+    robust = robust_residuals(data, arrays.loss, arrays.f_scale)
+    return jnp.concatenate([robust, prior])
 
 
 class _Solution(eqx.Module):
     z: Float[Array, " entries"]
-    residuals: Float[Array, " rows"]
+    residuals: Float[Array, " rows"]  # as minimised (robust)
     jacobian: Float[Array, "rows entries"]
     steps: Int[Array, ""]
     code: Int[Array, ""]  # 0 converged, 1 step budget spent, 2 non-finite, 3 other
@@ -168,7 +217,13 @@ def _solve(residuals, z0, args, tol, max_steps: int):
     does not recompile), the residual function and `max_steps` are static."""
     solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
     sol = optx.least_squares(
-        residuals, solver, z0, args, options={"jac": "fwd"}, max_steps=max_steps, throw=False
+        residuals,
+        solver,
+        z0,
+        args,
+        options={"jac": "fwd"},
+        max_steps=max_steps,
+        throw=False,
     )
     info = sol.state.f_info  # residuals and Jacobian at the last accepted point, sol.value
     code = jnp.select(
@@ -180,7 +235,8 @@ def _solve(residuals, z0, args, tol, max_steps: int):
         [0, 1, 2],
         3,
     )
-    return _Solution(sol.value, info.residual, info.jac.as_matrix(), sol.stats["num_steps"], code)
+    jac = info.jac.as_matrix()
+    return _Solution(sol.value, info.residual, jac, sol.stats["num_steps"], code)
 
 
 # --- the problem as the user states it ----------------------------------------------------
@@ -225,6 +281,8 @@ class _Problem:
     opts: _Options
     tol: float
     max_steps: int
+    loss: str = "linear"
+    f_scale: float = 1.0
 
     @property
     def statics(self) -> dict:
@@ -285,6 +343,8 @@ class _Problem:
         arrays = _Arrays(
             *(jnp.asarray(a) for a in (E_n, E_next, weight, base, entry_of)),
             *(jnp.asarray(a) for a in (upper, prior_mean, prior_inv_sd)),
+            loss=jnp.asarray(LOSSES.index(self.loss)),
+            f_scale=jnp.asarray(self.f_scale, jnp.float64),
         )
         return arrays, free
 
@@ -513,6 +573,8 @@ class FitResult(eqx.Module):
       for the others): the honest scale for a parameter known to within factors.
     - `chi2`: weighted sum of squares of the data (priors excluded); `chi2_prior`: the
       priors' share; `dof`: data points + priors - free parameters.
+    - `loss`, `cost`: the loss minimised and its value at the optimum, priors included
+      (`cost = chi2 + chi2_prior` for the `"linear"` loss).
     - `iterations`, `converged`, `message`: the solver's account.
     - `absolute_sigma`: the data's sigma taken as known (else the covariance is scaled by
       the reduced chi^2, as when no sigma is given).
@@ -532,6 +594,8 @@ class FitResult(eqx.Module):
     stderr_log: Float[Array, " free"]
     chi2: float
     chi2_prior: float
+    cost: float
+    loss: str = eqx.field(static=True)
     dof: int
     num_data: int
     iterations: int
@@ -572,7 +636,7 @@ class FitResult(eqx.Module):
 
     @property
     def redchi(self) -> float:
-        return (self.chi2 + self.chi2_prior) / self.dof if self.dof > 0 else math.nan
+        return self.cost / self.dof if self.dof > 0 else math.nan
 
     @property
     def aic(self) -> float:
@@ -656,12 +720,12 @@ class FitResult(eqx.Module):
             z = z_best.copy()
             for i in direction:
                 sol = problem.solve(z, held={name: float(values[i])})
-                r = np.asarray(sol.residuals)
+                r = np.asarray(sol.residuals)  # the cost the fit minimises
                 chi2[i] = float(np.sum(r**2))
                 ok[i] = int(sol.code) == 0 and np.all(np.isfinite(r))
                 if ok[i]:
                     z = np.asarray(sol.z)
-        total_min = self.chi2 + self.chi2_prior
+        total_min = self.cost
         delta = chi2 - min(total_min, float(np.min(chi2)))
         best_i = int(np.argmin(delta))
         level = 1.0
@@ -697,6 +761,10 @@ class FitResult(eqx.Module):
         lines.append(f"    chi-square           = {self.chi2:.6g}")
         if p.priors:
             lines.append(f"    chi-square (priors)  = {self.chi2_prior:.6g}")
+        if self.loss != "linear":
+            scale = getattr(p, "f_scale", 1.0)
+            lines.append(f"    robust loss          = {self.loss} (f_scale = {scale:g} sigma)")
+            lines.append(f"    robust cost          = {self.cost:.6g}")
         lines.append(f"    degrees of freedom   = {self.dof}")
         lines.append(f"    reduced chi-square   = {self.redchi:.6g}")
         lines.append(f"    Akaike info crit     = {self.aic:.4f}")
@@ -757,6 +825,8 @@ class FitResult(eqx.Module):
             "correlation": np.asarray(self.correlation).tolist(),
             "chi2": self.chi2,
             "chi2_prior": self.chi2_prior,
+            "loss": self.loss,
+            "cost": self.cost,
             "dof": self.dof,
             "redchi": self.redchi,
             "num_data": self.num_data,
@@ -800,10 +870,13 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     k = len(problem.names)
     n = problem.num_points()
     z = np.asarray(sol.z)
-    r = np.asarray(sol.residuals)
+    r_min = np.asarray(sol.residuals)  # as minimised (differs for a robust loss)
+    r = r_min.copy()  # plain weighted residuals
+    loss = getattr(problem, "loss", "linear")
+    r[:n] = plain_residuals(r_min[:n], loss, getattr(problem, "f_scale", 1.0))
     J = np.asarray(sol.jacobian)
     code = int(sol.code)
-    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(r_min)) and np.all(np.isfinite(J))):
         raise FitError(
             "the fit produced non-finite values (the model failed at some trial point); "
             "check the data units (joules) and the starting values"
@@ -828,6 +901,7 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     Jz = J[rows][:, :k]
     chi2 = float(np.sum(r[:n] ** 2))
     chi2_prior = float(np.sum(r[prior_rows] ** 2))
+    cost = float(np.sum(r_min[rows] ** 2))
     dof = n + len(problem.priors) - k
     # covariance (J^T J)^-1 by SVD: a direction the data do not see gets infinite variance
     U, sv, Vt = np.linalg.svd(Jz, full_matrices=False)
@@ -835,7 +909,7 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
         inv_s2 = np.where(sv > sv[0] * 1e-12, 1.0 / sv**2, np.inf)
     cov_z = (Vt.T * inv_s2) @ Vt if np.all(np.isfinite(inv_s2)) else np.full((k, k), np.inf)
     if not problem.absolute_sigma:
-        cov_z = cov_z * ((chi2 + chi2_prior) / dof if dof > 0 else np.nan)
+        cov_z = cov_z * (cost / dof if dof > 0 else np.nan)
     hi = np.array([_upper(f) for f in problem.entry_field])
     best = _natural_np(z[:k], hi)
     d = _dnatural_np(z[:k], hi)
@@ -851,6 +925,8 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
         stderr_log=jnp.asarray(stderr_log),
         chi2=chi2,
         chi2_prior=chi2_prior,
+        cost=cost,
+        loss=getattr(problem, "loss", "linear"),
         dof=dof,
         num_data=n,
         iterations=int(sol.steps),
@@ -880,6 +956,8 @@ def fit_return_map(
     max_steps: int = 16384,
     tol: float = 1e-8,
     fit_steps: int = 200,
+    loss: str = "linear",
+    f_scale: float = 1.0,
 ) -> FitResult:
     """Fit `Params` fields to one measured return map, or several at once.
 
@@ -903,15 +981,25 @@ def fit_return_map(
       profiles delta when it is free, `()` none.
     - `rtol`, `atol`, `max_steps`: the simulator's options (as for `return_map`).
     - `tol`, `fit_steps`: the solver's tolerance (on z and on chi^2) and step budget.
+    - `loss`, `f_scale`: `"linear"` (least squares), or a robust loss against outliers,
+      `"soft_l1"`, `"huber"` or `"cauchy"` (as in `scipy.optimize.least_squares`), turning
+      over at `f_scale` standard errors. Robust losses run through the same compiled
+      Levenberg-Marquardt (`robust_residuals`); errors then come from the Gauss-Newton
+      curvature of the robust cost.
 
     **Returns:**
 
     A `FitResult`: `values`, `stderr`, `correlation`, `chi2`, `redchi`, `dof`, `report()`.
     """
     params = Params() if params is None else params
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    if not (isinstance(f_scale, int | float) and math.isfinite(f_scale) and f_scale > 0):
+        raise ValueError(f"f_scale must be a number > 0 (in sigma), got {f_scale!r}")
     problem = _build_problem(
         data, params, free, shared, priors, rtol, atol, max_steps, tol, fit_steps
     )
+    problem.loss, problem.f_scale = loss, float(f_scale)
     start_values = {}
     for e, name in enumerate(problem.names):
         set_name = problem.entry_sets[e][0]

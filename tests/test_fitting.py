@@ -1,7 +1,10 @@
-"""Fits of eps, Vt, delta through the simulator: coverage, convergence, identification, errors.
+"""Fits of eps, Vt, delta through the simulator: coverage, convergence, identification, errors,
+and the trajectory fit against the return-map route.
 
-All data here are SYNTHETIC: the model's own return map plus Gaussian noise. Every fit in
-this file has at most 16 points and 4 free entries, so one compiled solver serves them all.
+All data here are SYNTHETIC: the model's own return map plus Gaussian noise, or the simulated
+paper drop (1 mm glass bead, water, 2 cm) seen at 491.3 frames/s with 5 um of tracking noise.
+Every return-map fit in this file has at most 16 points and 4 free entries, so one compiled
+solver serves them all (one file: one process under pytest-xdist, one compilation).
 """
 
 import json
@@ -13,7 +16,15 @@ import pytest
 import impactsim as im
 from impactsim.cli import main
 from impactsim.fitfile import load_fit_file
-from impactsim.fitting import FitError, fit_return_map, to_unconstrained
+from impactsim.fitting import (
+    LOSSES,
+    FitError,
+    fit_return_map,
+    plain_residuals,
+    robust_residuals,
+    to_unconstrained,
+)
+from impactsim.trajectory_fit import fit_trajectory
 
 SIGMA = 5e-9  # J per apex energy
 WATER = im.Params()
@@ -167,6 +178,43 @@ def test_global_fit_shares_eps_between_liquids(clean_maps):
     assert float(both.params["oil"].eta) == 0.01
 
 
+@pytest.mark.parametrize("loss", ["linear", "soft_l1", "huber", "cauchy"])
+def test_robust_residuals_carry_scipys_losses(loss):
+    """sum r~^2 = sum f^2 rho((r/f)^2) with rho as scipy.optimize.least_squares defines it,
+    and plain_residuals inverts the map."""
+    f = 2.0
+    r = np.linspace(-9.0, 9.0, 37)
+    u = (r / f) ** 2
+    rho = {
+        "linear": u,
+        "soft_l1": 2 * (np.sqrt(1 + u) - 1),
+        "huber": np.where(u <= 1, u, 2 * np.sqrt(u) - 1),
+        "cauchy": np.log1p(u),
+    }[loss]
+    robust = np.asarray(robust_residuals(r, LOSSES.index(loss), f))
+    np.testing.assert_allclose(robust**2, f**2 * rho, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(plain_residuals(robust, loss, f), r, rtol=1e-10, atol=1e-12)
+
+
+def test_robust_loss_resists_outliers(clean_maps):
+    """Two points knocked 40 sigma off (a mis-tracked apex): least squares is pulled away
+    from the truth, soft_l1 (the same compiled solver) is not."""
+    data = noisy(WATER_E, clean_maps["water"], seed=5)
+    E_next = np.asarray(data.E_next).copy()
+    E_next[[4, 10]] += 40 * SIGMA
+    spoiled = im.ReturnMap(WATER_E, E_next, data.sigma)
+    free = ("eps", "Vt")
+    plain = fit_return_map(spoiled, WATER, free)
+    robust = fit_return_map(spoiled, WATER, free, loss="soft_l1", f_scale=2.0)
+    assert plain.redchi > 20 and robust.loss == "soft_l1"
+    assert "robust loss          = soft_l1" in robust.report()
+    truth_z = lambda f, n: abs(f.values[n] - float(getattr(WATER, n))) / f.stderr[n]  # noqa: E731
+    assert truth_z(robust, "Vt") < 3 and truth_z(robust, "eps") < 3
+    assert abs(plain.values["Vt"] - 0.25) > 3 * abs(robust.values["Vt"] - 0.25)
+    with pytest.raises(ValueError, match="loss must be one of"):
+        fit_return_map(spoiled, WATER, free, loss="l1")
+
+
 def test_failures_say_why(clean_maps):
     data = noisy(WATER_E, clean_maps["water"], seed=1)
     with pytest.raises(FitError, match="captures every bounce"):
@@ -224,3 +272,50 @@ def test_cli_fits_a_csv_with_options(capsys, tmp_path):
     assert result["priors"] == {"Vt": [0.25, 0.06]} and result["converged"]
     with pytest.raises(SystemExit, match="NAME=NUMBER"):
         main(["fit", "fits/silicone-oil/return_map.csv", "--prior", "Vt"])
+
+
+# --- the trajectory fit -----------------------------------------------------------------
+
+NOISE = 5e-6  # m, tracking noise of the SYNTHETIC record
+
+
+@pytest.fixture(scope="module")
+def record():
+    traj = im.trajectory(im.Params(), 0.02, 12)
+    rng = np.random.default_rng(42)
+    return np.asarray(traj.t), np.asarray(traj.s) + NOISE * rng.standard_normal(traj.s.shape)
+
+
+def test_trajectory_fit_agrees_with_the_return_map_route(record):
+    t, s = record
+    truth = im.Params()
+    start = truth.replace(eps=0.75, Vt=0.15)
+    # route 1: apex energies from the flights, then the return map
+    E, sigma = im.apex_energies(t, s, truth)
+    data = im.ReturnMap.from_apex_energies(E, sigma)
+    via_map = fit_return_map(data, start, ("eps", "Vt"), profiles=())
+    # route 2: every frame of every flight, release height and time fitted too
+    # (cut where apex_energies cuts, s_c + 3 sigma, so that both see the same frames)
+    sigma_s = im.tracking.noise_estimate(s, truth)
+    direct = fit_trajectory(t, s, start, ("eps", "Vt"), cut=float(truth.s_c) + 3 * sigma_s)
+    assert direct.names == ("eps", "Vt", "H0", "t0")
+    assert direct.converged and direct.redchi < 1.5
+    for fit in (via_map, direct):
+        for name in ("eps", "Vt"):
+            assert abs(fit.values[name] - float(getattr(truth, name))) < 3 * fit.stderr[name]
+    for name in ("eps", "Vt"):
+        both = np.hypot(via_map.stderr[name], direct.stderr[name])
+        assert abs(via_map.values[name] - direct.values[name]) < 2 * both
+        # the frames hold at least the information of the apexes they are condensed into
+        assert direct.stderr[name] < 1.5 * via_map.stderr[name]
+    assert direct.values["H0"] == pytest.approx(0.02, abs=3 * direct.stderr["H0"])
+    assert abs(direct.values["t0"]) < 3 * direct.stderr["t0"]
+    assert "H0" in direct.report() and "t0" in direct.report()
+    assert not any(w.startswith("t0") for w in direct.warnings())  # an offset: no rel. error
+
+
+def test_trajectory_fit_rejects_bad_records():
+    with pytest.raises(ValueError):
+        fit_trajectory([0.0, 0.1, 0.05], [0.02, 0.01, 0.0])
+    with pytest.raises(ValueError, match="unknown parameter"):
+        fit_trajectory(np.arange(20) / 491.3, np.full(20, 0.02), free=("colour",))
