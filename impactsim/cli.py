@@ -1,7 +1,8 @@
 """Command line: `impactsim reproduce`, `impactsim impact --v-in 0.6 --set eps=0.8`,
 `impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`,
 `impactsim fit fits/paper-like/fit.toml` or `impactsim fit DATA.csv --free eps,Vt --set eta=0.01`,
-`impactsim sensitivity --v-in 0.6`."""
+`impactsim sensitivity --v-in 0.6`,
+`impactsim sweep --grid Vt=0.001:0.5:40:log --grid v_in=0.05:2:60 --out sweep.zarr`."""
 
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def _run(fn, *args, **kwargs):
 
     try:
         return fn(*args, **kwargs)
-    except (ValueError, OSError, FitError) as error:
+    except (ValueError, OSError, FitError, FloatingPointError, ImportError) as error:
         raise SystemExit(f"error: {error}") from None
     except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError) as error:
         first = str(error).strip().splitlines()
@@ -259,6 +260,115 @@ def cmd_fit(args) -> None:
     print("wrote " + " and ".join(str(p) for p in written))
 
 
+def _parse_grid(items: list[str]) -> dict:
+    """`NAME=START:STOP:N[:log]` (N points, linear or geometric) or `NAME=V1,V2,...`."""
+    import numpy as np
+
+    grid = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        parts = text.split(":")
+        try:
+            if ":" in text and len(parts) in (3, 4):
+                start, stop, num = float(parts[0]), float(parts[1]), int(parts[2])
+                spacing = parts[3].strip() if len(parts) == 4 else "lin"
+                if spacing not in ("lin", "log") or num < 1:
+                    raise ValueError
+                if spacing == "log" and (start <= 0 or stop <= 0):
+                    raise SystemExit(f"--grid {name}: a log grid needs positive ends")
+                maker = np.geomspace if spacing == "log" else np.linspace
+                grid[name] = maker(start, stop, num)
+            elif sep and ":" not in text:
+                grid[name] = np.array([float(x) for x in text.split(",")])
+            else:
+                raise ValueError
+        except ValueError:
+            raise SystemExit(
+                f"--grid expects NAME=START:STOP:N[:log] or NAME=V1,V2,..., got {item!r}"
+            ) from None
+        if not sep or not name:
+            raise SystemExit(f"--grid expects NAME=..., got {item!r}")
+    return grid
+
+
+def _dask_client(address: str):
+    try:
+        import distributed
+    except ImportError:
+        raise SystemExit(
+            "error: --dask needs dask.distributed: pip install 'impactsim[sweep]'"
+        ) from None
+    if address.startswith("local"):
+        _, _, workers = address.partition(":")
+        cluster = distributed.LocalCluster(
+            n_workers=int(workers or 2), threads_per_worker=1, dashboard_address=None
+        )
+        return distributed.Client(cluster)
+    return distributed.Client(address)
+
+
+def cmd_sweep(args) -> None:
+    import time
+
+    import numpy as np
+
+    from .sweep import sweep
+
+    params = _params(args)
+    grid = _parse_grid(args.grid)
+    if not grid:
+        raise SystemExit("error: give at least one --grid NAME=START:STOP:N[:log]")
+    outputs = tuple(x.strip() for x in args.outputs.split(",")) if args.outputs else None
+    if "H0" not in grid and "v_in" not in grid and args.v_in is None and args.height is None:
+        args.v_in = 0.6
+    client = _dask_client(args.dask) if args.dask else None
+    points = int(np.prod([len(v) for v in grid.values()]))
+    print(f"sweeping {' x '.join(f'{k} ({len(v)})' for k, v in grid.items())}: {points} points")
+    print("(the first block compiles the model: about half a minute on 2 cores)")
+    start = time.perf_counter()
+    ds = _run(
+        sweep,
+        params,
+        grid,
+        outputs,
+        v_in=args.v_in,
+        H0=args.height,
+        bounces=args.bounces,
+        chunk=args.chunk,
+        client=client,
+        out=args.out or None,
+        overwrite=args.overwrite,
+        progress=True,
+    )
+    elapsed = time.perf_counter() - start
+    print(
+        f"{ds.attrs['computed_blocks']} blocks computed, {ds.attrs['resumed_blocks']} resumed "
+        f"from {args.out}, in {elapsed:.1f} s"
+        if args.out
+        else f"{ds.attrs['computed_blocks']} blocks in {elapsed:.1f} s (compilation included)"
+    )
+    capture = "stuck" if "stuck" in ds else "captured" if "captured" in ds else None
+    if capture:
+        print(f"captured: {float(ds[capture].mean()) * 100:.1f}% of the grid")
+    if "eps_eff" in ds:
+        print(f"eps_eff: {float(ds.eps_eff.min()):.4f} to {float(ds.eps_eff.max()):.4f}")
+    if "dominant" in ds:
+        names = ds.dominant.attrs["flag_meanings"].split()
+        shares = [float((ds.dominant == i).mean()) * 100 for i in range(len(names))]
+        print("largest loss: " + ", ".join(f"{n} {s:.1f}%" for n, s in zip(names, shares)))
+    if args.out:
+        print(f"wrote {args.out} (xarray.open_zarr reads it)")
+    if not args.no_plot:
+        from . import plots
+
+        x, y = (args.x or None), (args.y or None)
+        _run(plots.plot_sweep, ds, x, y, path=args.plot)
+        print(f"wrote {args.plot}")
+    if client is not None:
+        client.close()
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="impactsim", description="Differentiable model of a wet impact."
@@ -313,6 +423,31 @@ def main(argv: list[str] | None = None) -> None:
     p_sens.add_argument("--wrt", default="", help="comma-separated Params fields, e.g. eps,Vt")
     p_sens.add_argument("--plot", default="", help="write a tornado chart of the first output")
     p_sens.set_defaults(func=cmd_sensitivity)
+    p_sweep = sub.add_parser(
+        "sweep", parents=[common], help="impacts (or drops) over a grid of parameters"
+    )
+    p_sweep.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=START:STOP:N[:log]",
+        help="a swept dimension: a Params field, v_in or H0 (repeat for more)",
+    )
+    p_sweep.add_argument("--v-in", type=float, help="impact speed when not swept [m/s]")
+    p_sweep.add_argument("--height", type=float, help="release gap H0 for drop sweeps [m]")
+    p_sweep.add_argument("--bounces", type=int, default=8, help="impacts per drop")
+    p_sweep.add_argument("--outputs", default="", help="comma-separated output names")
+    p_sweep.add_argument("--chunk", type=int, default=4096, help="grid points per block")
+    p_sweep.add_argument("--out", default="", help="Zarr store (resumes an interrupted sweep)")
+    p_sweep.add_argument("--overwrite", action="store_true", help="start --out afresh")
+    p_sweep.add_argument(
+        "--dask", default="", help="scheduler address, or local[:N] for N local workers"
+    )
+    p_sweep.add_argument("--plot", default="sweep.png", help="the maps' image file")
+    p_sweep.add_argument("--x", default="", help="dimension on the maps' x axis")
+    p_sweep.add_argument("--y", default="", help="dimension on the maps' y axis")
+    p_sweep.add_argument("--no-plot", action="store_true", help="skip the maps")
+    p_sweep.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
     args.func(args)
 

@@ -150,3 +150,92 @@ def plot_tornado(sens, output: str, path=None, title: str = ""):
     ax.set_title(title or f"sensitivity of {output}")
     fig.tight_layout()
     return _finish(fig, path)
+
+
+CHANNEL_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:grey")  # dry, cap, visc, air
+
+
+def plot_sweep(ds, x: str | None = None, y: str | None = None, path=None, title: str = ""):
+    """Maps over two swept dimensions: the effective restitution (impact sweeps; the number
+    of impacts for drop sweeps) and the dominant loss channel, the capture boundary drawn
+    on both. Other swept dimensions are shown at their first value.
+
+    **Arguments:**
+
+    - `ds`: the `xarray.Dataset` of `impactsim.sweep.sweep`.
+    - `x`, `y`: the dimensions on the axes (default: the last two swept; a single swept
+      dimension gives line plots instead).
+    - `path`, `title`: as for `plot_trajectory`.
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    swept = [d for d in ds.dims if d in ds.coords and d != "apex"]
+    if x is None and y is None:
+        x, y = (swept[-1], swept[-2]) if len(swept) > 1 else (swept[0], None)
+    for name in (x, y):
+        if name is not None and name not in swept:
+            raise ValueError(f"{name!r} is not a swept dimension; choose from {swept}")
+    if x == y:
+        raise ValueError("x and y must be different dimensions")
+    rest = {d: 0 for d in swept if d not in (x, y)}
+    view = ds.isel(rest)
+    main = "eps_eff" if "eps_eff" in view else "num_impacts" if "num_impacts" in view else None
+    capture = "stuck" if "stuck" in view else "captured" if "captured" in view else None
+    panels = [name for name in (main, "dominant") if name is not None and name in view]
+    if not panels:
+        raise ValueError("the sweep has neither eps_eff/num_impacts nor dominant to map")
+    fig = Figure(figsize=(5.2 * len(panels), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, len(panels)))
+    xs = np.asarray(view[x])
+    for ax, name in zip(axes, panels):
+        field = view[name]
+        if y is None:  # one swept dimension: a curve
+            ax.plot(xs, np.asarray(field), "o-", ms=3)
+            ax.set_ylabel(field.attrs.get("long_name", name))
+        else:
+            ys = np.asarray(view[y])
+            values = np.asarray(field.transpose(y, x), dtype=float)
+            if name == "dominant":
+                cmap = ListedColormap(CHANNEL_COLOURS)
+                norm = BoundaryNorm(np.arange(-0.5, 4.5), cmap.N)
+                ax.pcolormesh(xs, ys, values, cmap=cmap, norm=norm, shading="nearest")
+                names = field.attrs.get("flag_meanings", "dry cap visc air").split()
+                present = sorted({int(v) for v in values.ravel() if v >= 0})
+                handles = [Patch(color=CHANNEL_COLOURS[i], label=names[i]) for i in present]
+                ax.legend(handles=handles, loc="best", fontsize=8, title="largest loss")
+            else:
+                mesh = ax.pcolormesh(xs, ys, values, shading="nearest", cmap="viridis")
+                fig.colorbar(mesh, ax=ax, label=field.attrs.get("long_name", name))
+            if capture is not None and len(xs) > 1 and len(ys) > 1:
+                caught = np.asarray(view[capture].transpose(y, x), dtype=float)
+                if 0 < caught.mean() < 1:
+                    ax.contour(xs, ys, caught, levels=[0.5], colors="red", linewidths=1.5)
+            ax.set_ylabel(_axis_label(view, y))
+            if _log_spaced(ys):
+                ax.set_yscale("log")
+        ax.set_xlabel(_axis_label(view, x))
+        if _log_spaced(xs):
+            ax.set_xscale("log")
+        ax.set_title(
+            ("dominant loss channel" if name == "dominant" else field.attrs.get("long_name", name))
+            + (" (red: capture boundary)" if capture and y is not None else ""),
+            fontsize=9,
+        )
+    fixed = ", ".join(f"{d} = {float(ds[d][0]):.3g}" for d in rest)
+    fig.suptitle((title or ds.attrs.get("title", "sweep")) + (f" at {fixed}" if fixed else ""))
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def _axis_label(ds, name: str) -> str:
+    units = ds[name].attrs.get("units", "")
+    return f"{name} [{units}]" if units else name
+
+
+def _log_spaced(values) -> bool:
+    values = np.asarray(values, dtype=float)
+    if len(values) < 3 or np.any(values <= 0):
+        return False
+    ratios = values[1:] / values[:-1]
+    return bool(np.allclose(ratios, ratios[0], rtol=1e-6) and abs(ratios[0] - 1) > 1e-9)

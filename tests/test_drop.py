@@ -95,15 +95,26 @@ def test_return_map_agrees_with_consecutive_apexes():
     assert E_next[-1] == 0.0  # the capture
 
 
-def test_drop_vmaps_over_height_and_params():
+def test_drop_vmaps_over_height_and_params_in_a_sweep():
+    """A drop sweep is jit(vmap(drop)) over a grid: each point equals its own drop."""
+    pytest.importorskip("xarray")
+    from impactsim.sweep import sweep
+
     p = im.Params()
-    H0 = jnp.array([0.01, 0.02, 0.04])
-    eps = jnp.array([0.7, 0.82, 0.9])
-    batch = jax.jit(jax.vmap(lambda e, h: im.drop(p.replace(eps=e), h, BOUNCES)))(eps, H0)
-    for i in range(3):
-        one = im.drop(p.replace(eps=float(eps[i])), float(H0[i]), BOUNCES)
-        np.testing.assert_allclose(np.asarray(batch.E[i]), np.asarray(one.E), rtol=1e-12)
-        assert np.array_equal(np.asarray(batch.stuck[i]), np.asarray(one.stuck))
+    H0, eps = np.array([0.01, 0.02, 0.04]), np.array([0.7, 0.9])
+    outputs = ("E", "t_apex", "num_impacts", "captured", "loss_cap", "dominant")
+    ds = sweep(p, {"H0": H0, "eps": eps}, outputs, bounces=BOUNCES, chunk=4, progress=False)
+    assert ds.E.dims == ("H0", "eps", "apex") and ds.sizes["apex"] == BOUNCES + 1
+    assert ds.attrs["computed_blocks"] == 2  # blocks of 2 x 2, the second padded
+    for i, j in np.ndindex(3, 2):
+        one = im.drop(p.replace(eps=eps[j]), H0[i], BOUNCES)
+        np.testing.assert_allclose(ds.E.values[i, j], np.asarray(one.E), rtol=1e-12)
+        np.testing.assert_allclose(ds.t_apex.values[i, j], np.asarray(one.t_apex), rtol=1e-12)
+        assert ds.num_impacts.values[i, j] == int(one.num_impacts)
+        assert bool(ds.captured.values[i, j]) == bool(one.captured)
+        losses = {c: float(np.sum(x)) for c, x in one.loss_per_bounce.items()}
+        np.testing.assert_allclose(ds.loss_cap.values[i, j], losses["cap"], rtol=1e-12)
+        assert ds.dominant.values[i, j] == list(losses).index(max(losses, key=losses.get))
 
 
 def test_drop_gradients_against_central_differences():

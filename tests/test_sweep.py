@@ -1,0 +1,241 @@
+"""Sweeps: the grid against single impacts, blocks and padding, the Zarr store (resume,
+never recomputing a finished block), bounded memory, 4 forced devices against one, and
+Dask: two worker processes equal the local sweep, and a worker killed in the middle of a
+sweep (SIGKILL, its blocks in flight) costs nothing but time.
+
+Every impact sweep here has the same swept names, outputs and block size, so the whole
+file compiles the sweep program once (`_program` is cached per definition and size).
+"""
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import tracemalloc
+
+import jax
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import sweep as sweep_module
+from impactsim.impact import CHANNELS
+from impactsim.sweep import make_spec, sweep
+
+xr = pytest.importorskip("xarray")
+pytest.importorskip("zarr")
+try:
+    import distributed
+except ImportError:  # pragma: no cover
+    distributed = None
+
+PARAMS = im.Params()
+CHUNK = 128  # one block: one row of 128 speeds
+SPEEDS = np.linspace(0.03, 1.5, CHUNK)  # the lowest are captured by the bridge
+VOLUMES = np.array([0.0, 0.01, 0.1, 0.25, 0.5])
+
+
+def small_sweep(**kwargs):
+    return sweep(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK, progress=False, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return small_sweep()
+
+
+def test_sweep_equals_single_impacts(reference):
+    ds = reference
+    assert ds.sizes == {"Vt": len(VOLUMES), "v_in": CHUNK}
+    assert ds.attrs["computed_blocks"] == len(VOLUMES)
+    assert ds.Vt.attrs["units"] == "(V / R^3)" and ds.v_in.attrs["units"] == "m/s"
+    assert ds.attrs["param_eps"] == 0.82 and ds.attrs["fixed_parameters"]
+    rng = np.random.default_rng(0)
+    for i, j in zip(rng.integers(0, len(VOLUMES), 6), rng.integers(0, CHUNK, 6)):
+        r = im.impact(PARAMS.replace(Vt=VOLUMES[i]), SPEEDS[j])
+        for name in ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_contact"):
+            np.testing.assert_allclose(ds[name].values[i, j], getattr(r, name), rtol=1e-12)
+        assert bool(ds.stuck.values[i, j]) == bool(r.stuck)
+        losses = [float(getattr(r, f"loss_{c}")) for c in CHANNELS]
+        assert ds.dominant.values[i, j] == int(np.argmax(losses))
+    # the physics the maps show: dry rows never capture; wet rows capture the slowest
+    assert not ds.stuck.values[0].any() and ds.stuck.values[-1, 0]
+    np.testing.assert_allclose(ds.eps_eff.values[0], 0.82, atol=0.01)  # dry: eps, less air
+    assert ds.dominant.attrs["flag_meanings"] == "dry cap visc air"
+
+
+def test_blocks_and_padding_do_not_change_results(reference):
+    """Blocks that cut the other way, and a padded last block, give the same numbers."""
+    spec = make_spec(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK)
+    assert spec.block == (1, CHUNK) and spec.num_blocks == len(VOLUMES)
+    grid = {"v_in": SPEEDS[:120], "Vt": VOLUMES[:4]}
+    spec = make_spec(PARAMS, grid, chunk=CHUNK)
+    assert spec.block == (32, 4) and spec.num_blocks == 4  # the last: 24 x 4, padded to 128
+    cut = sweep(PARAMS, grid, chunk=CHUNK, progress=False)
+    np.testing.assert_array_equal(
+        cut.v_out.transpose("Vt", "v_in").values, reference.v_out.values[:4, :120]
+    )
+
+
+def test_bad_requests_fail_clearly():
+    with pytest.raises(ValueError, match="outside the allowed range"):
+        sweep(PARAMS, {"eps": [0.5, 1.5]}, v_in=0.5)
+    with pytest.raises(ValueError, match="cannot sweep 'mass'"):
+        sweep(PARAMS, {"mass": [1.0]}, v_in=0.5)
+    with pytest.raises(ValueError, match="needs v_in"):
+        sweep(PARAMS, {"eps": [0.5]})
+    with pytest.raises(ValueError, match="non-finite"):
+        sweep(PARAMS, {"v_in": [0.5, np.nan]})
+    with pytest.raises(ValueError, match="> 0 m/s"):
+        sweep(PARAMS, {"v_in": [-0.5]})
+    with pytest.raises(ValueError, match="not both"):
+        sweep(PARAMS, {"H0": [0.02]}, v_in=0.5)
+    with pytest.raises(ValueError, match="above the film"):
+        sweep(PARAMS.replace(h_film=1e-4), {"H0": [5e-5]})
+    with pytest.raises(ValueError, match="unknown impact sweep output"):
+        sweep(PARAMS, {"v_in": [0.5]}, outputs=("E",))
+    with pytest.raises(ValueError, match="1-D"):
+        sweep(PARAMS, {"v_in": [[0.5]]})
+    with pytest.raises(ValueError, match="devices = 64"):
+        sweep(PARAMS, {"v_in": [0.5]}, devices=64)
+
+
+def test_nothing_silently_nan():
+    block = {"v_out": np.array([[0.5, np.nan]])}
+    spec = make_spec(PARAMS, {"Vt": [0.1], "v_in": [0.4, 0.6]}, chunk=CHUNK)
+    with pytest.raises(
+        FloatingPointError, match=r"v_out is not finite at \{'Vt': 0.1, 'v_in': 0.6"
+    ):
+        sweep_module._check_finite(spec, 0, block)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_zarr_store_resumes_without_recomputing(reference, tmp_path):
+    store = tmp_path / "sweep.zarr"
+    seen = []
+
+    def stop_after_two(index):
+        seen.append(index)
+        if len(seen) == 2:
+            raise Interrupt  # as if the job was killed after two blocks
+
+    with pytest.raises(Interrupt):
+        small_sweep(out=store, on_block=stop_after_two)
+    computed = []
+    ds = small_sweep(out=store, on_block=computed.append)
+    assert ds.attrs["resumed_blocks"] == 2 and ds.attrs["computed_blocks"] == 3
+    assert sorted(computed) == sorted(set(range(len(VOLUMES))) - set(seen))
+    for name in reference.data_vars:
+        np.testing.assert_array_equal(ds[name].values, reference[name].values)
+    again = small_sweep(out=store, on_block=computed.append)  # finished: nothing to do
+    assert again.attrs["computed_blocks"] == 0 and len(computed) == 3
+    reopened = xr.open_zarr(store)  # an ordinary xarray store with units
+    assert reopened.v_out.attrs["units"] == "m/s" and reopened.sizes["v_in"] == CHUNK
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        sweep(PARAMS.replace(eps=0.7), {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK, out=store)
+
+
+def test_memory_stays_at_one_block(tmp_path):
+    """A sweep 10x larger than another, block for block the same, peaks at the same memory:
+    one compiled program (its working memory is one block's), live device arrays of at
+    most one block at every block boundary, and host memory that does not grow from the
+    first block to the last (tracemalloc sees numpy's buffers, zarr's and xarray's)."""
+    live, growth = [], []
+    one_block = CHUNK * 9 * 8 * 2  # nine float64 outputs, the inputs about as much
+
+    def at_block(index):
+        live.append(sum(a.nbytes for a in jax.live_arrays()))
+        if index == 0:
+            growth.append(tracemalloc.get_traced_memory()[0])
+            tracemalloc.reset_peak()
+
+    for n in (4, 4, 40):  # the first run imports zarr and warms caches
+        tracemalloc.start()
+        grid = {"Vt": np.linspace(0.05, 0.5, n), "v_in": SPEEDS}
+        sweep(PARAMS, grid, chunk=CHUNK, out=tmp_path / f"{n}-{len(growth)}", on_block=at_block)
+        growth[-1] = tracemalloc.get_traced_memory()[1] - growth[-1]
+        tracemalloc.stop()
+    assert len(live) == 48
+    assert max(live[4:]) <= min(live[4:]) + one_block, live
+    held = 36 * CHUNK * 9 * 8  # what holding the larger sweep's results would add
+    assert growth[2] < growth[1] + 0.25 * held, growth
+    assert sweep_module._program.cache_info().currsize == 1  # one program for all sweeps
+
+
+FORCED_DEVICES = """
+import json, sys
+import numpy as np, jax
+import impactsim as im
+from impactsim.sweep import _local_devices, sweep
+assert len(_local_devices(0)) == 4
+ds = sweep(im.Params(), {"Vt": np.array(VOLUMES), "v_in": np.linspace(0.03, 1.5, 128)},
+           chunk=128, progress=False)
+print(json.dumps({name: ds[name].values.astype(float).tolist() for name in ds.data_vars}))
+"""
+
+
+def test_four_forced_devices_equal_one(reference):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    code = textwrap.dedent(FORCED_DEVICES).replace("VOLUMES", repr(VOLUMES.tolist()))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    four = json.loads(proc.stdout.strip().splitlines()[-1])
+    for name in reference.data_vars:
+        np.testing.assert_array_equal(np.asarray(four[name]), reference[name].values.astype(float))
+
+
+DASK_GRID = {"Vt": np.linspace(0.0, 0.5, 12), "v_in": np.linspace(0.03, 1.5, 128)}
+
+
+@pytest.mark.skipif(distributed is None, reason="dask.distributed not installed")
+def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
+    params = im.Params()
+    local = sweep(params, DASK_GRID, chunk=CHUNK, progress=False)
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        on_dask = sweep(params, DASK_GRID, chunk=CHUNK, client=client, progress=False)
+        for name in local.data_vars:
+            np.testing.assert_array_equal(on_dask[name].values, local[name].values)
+
+        pids = client.run(os.getpid)
+        killed = {}
+
+        def kill_a_busy_worker(index):
+            if killed:
+                return
+            busy = {w: len(tasks) for w, tasks in client.processing().items() if tasks}
+            if busy:
+                worker = max(busy, key=busy.get)
+                os.kill(pids[worker], signal.SIGKILL)
+                killed.update(worker=worker, in_flight=busy[worker], after=index)
+
+        store = tmp_path / "dask.zarr"
+        survived = sweep(
+            params,
+            DASK_GRID,
+            chunk=CHUNK,
+            client=client,
+            out=store,
+            progress=False,
+            on_block=kill_a_busy_worker,
+        )
+        assert killed and killed["in_flight"] > 0, killed
+        assert survived.attrs["computed_blocks"] == 12
+    for name in local.data_vars:
+        np.testing.assert_array_equal(survived[name].values, local[name].values)
