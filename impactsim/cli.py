@@ -1,7 +1,7 @@
 """Command line: `impactsim reproduce`, `impactsim impact --v-in 0.6 --set eps=0.8`,
 `impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`,
 `impactsim fit fits/paper-like/fit.toml` or `impactsim fit DATA.csv --free eps,Vt --set eta=0.01`,
-`impactsim sensitivity --v-in 0.6`,
+`impactsim sensitivity --v-in 0.6` (or `--height 0.02` for a drop's apex energies),
 `impactsim sweep --grid Vt=0.001:0.5:40:log --grid v_in=0.05:2:60 --out sweep.zarr`."""
 
 from __future__ import annotations
@@ -164,12 +164,23 @@ def cmd_track(args) -> None:
 
 
 def cmd_sensitivity(args) -> None:
-    from .sensitivity import DEFAULT_OUTPUTS, DEFAULT_WRT, sensitivity
+    from .sensitivity import DEFAULT_WRT, sensitivity
 
     params = _params(args)
-    outputs = tuple(args.outputs.split(",")) if args.outputs else DEFAULT_OUTPUTS
+    outputs = tuple(args.outputs.split(",")) if args.outputs else None
     wrt = tuple(args.wrt.split(",")) if args.wrt else DEFAULT_WRT
-    sens = _run(sensitivity, params, args.v_in, outputs=outputs, wrt=wrt)
+    if args.height is None and args.v_in is None:
+        raise SystemExit("error: give --v-in (one impact) or --height (a drop)")
+    sens = _run(
+        sensitivity,
+        params,
+        args.v_in,
+        H0=args.height,
+        bounces=args.bounces,
+        outputs=outputs,
+        wrt=wrt,
+    )
+    outputs = sens.outputs
     print(sens.report("elasticity"))
     print()
     print(sens.report("raw"))
@@ -418,7 +429,9 @@ def main(argv: list[str] | None = None) -> None:
     p_sens = sub.add_parser(
         "sensitivity", parents=[common], help="exact derivatives of one impact's outputs"
     )
-    p_sens.add_argument("--v-in", type=float, required=True, help="impact speed [m/s]")
+    p_sens.add_argument("--v-in", type=float, help="impact speed [m/s] (one impact)")
+    p_sens.add_argument("--height", type=float, help="release gap H0 [m] (a drop instead)")
+    p_sens.add_argument("--bounces", type=int, default=4, help="impacts of the drop")
     p_sens.add_argument("--outputs", default="", help="comma-separated, e.g. v_out,loss_cap")
     p_sens.add_argument("--wrt", default="", help="comma-separated Params fields, e.g. eps,Vt")
     p_sens.add_argument("--plot", default="", help="write a tornado chart of the first output")

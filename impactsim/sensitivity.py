@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .impact import impact
+from .drop import drop
+from .impact import CHANNELS, impact
 from .params import FIELD_RANGES, Params
 
 IMPACT_OUTPUTS = (
@@ -89,41 +90,82 @@ def _check_names(outputs, wrt, allowed_outputs):
         raise ValueError("outputs and wrt must each name at least one quantity")
 
 
+def drop_outputs(bounces: int) -> tuple[str, ...]:
+    """The outputs of a drop's sensitivity: `E_1`..`E_n` (the apex energy after impact k,
+    0 after a capture), `t_apex_1`..`t_apex_n`, and the drop's losses by channel."""
+    return (
+        *(f"E_{k}" for k in range(1, bounces + 1)),
+        *(f"t_apex_{k}" for k in range(1, bounces + 1)),
+        *(f"loss_{c}" for c in CHANNELS),
+    )
+
+
 def sensitivity(
     params: Params,
-    v_in: float,
+    v_in: float | None = None,
     *,
-    outputs: tuple[str, ...] = DEFAULT_OUTPUTS,
+    H0: float | None = None,
+    bounces: int = 4,
+    outputs: tuple[str, ...] | None = None,
     wrt: tuple[str, ...] = DEFAULT_WRT,
 ) -> Sensitivity:
-    """Exact derivatives of one impact's outputs with respect to `Params` fields.
+    """Exact derivatives of one impact's (or one drop's) outputs with respect to `Params`
+    fields.
 
     Forward-mode autodiff through the integrator (`jax.jacfwd`); event times are
     differentiated by the implicit function theorem, so these are the derivatives of the
-    discretised model, not finite differences. (A drop's apex energies are differentiable
-    too, `jax.jacfwd(lambda q: drop(q, H0, n).E)`, but not yet offered here.)
+    discretised model, not finite differences.
 
     **Arguments:**
 
     - `params`: a `Params` (scalar fields).
-    - `v_in`: the impact speed [m/s].
-    - `outputs`: names of `ImpactResult` quantities (`IMPACT_OUTPUTS`).
+    - `v_in`: the impact speed [m/s], for one impact.
+    - `H0`, `bounces`: instead of `v_in`, a drop from rest at gap `H0` [m] with `bounces`
+      impacts: its apex energies, apex times and losses (`drop_outputs(bounces)`).
+    - `outputs`: names of `ImpactResult` quantities (`IMPACT_OUTPUTS`; default
+      `DEFAULT_OUTPUTS`), or of the drop's (default: the apex energies `E_1`..`E_n`).
     - `wrt`: `Params` float fields to differentiate with respect to.
 
     **Returns:**
 
     A `Sensitivity`.
     """
-    outputs, wrt = tuple(outputs), tuple(wrt)
-    _check_names(outputs, wrt, IMPACT_OUTPUTS)
-    impact(params, v_in)  # validates v_in eagerly, with a clear message
+    if (v_in is None) == (H0 is None):
+        raise ValueError("give either v_in (one impact) or H0 (a drop), not both or neither")
+    wrt = tuple(wrt)
+    if v_in is not None:
+        outputs = tuple(outputs) if outputs is not None else DEFAULT_OUTPUTS
+        _check_names(outputs, wrt, IMPACT_OUTPUTS)
+        impact(params, v_in)  # validates v_in eagerly, with a clear message
 
-    def fn(x):
-        r = impact(params.replace(**x), v_in)
-        return jnp.stack([jnp.asarray(getattr(r, name), jnp.float64) for name in outputs])
+        def fn(x):
+            r = impact(params.replace(**x), v_in)
+            return jnp.stack([jnp.asarray(getattr(r, name), jnp.float64) for name in outputs])
 
+        title = f"Sensitivity of one impact at v_in = {float(v_in):g} m/s"
+    else:
+        if not (isinstance(bounces, int) and bounces > 0):
+            raise ValueError(f"bounces must be a positive int, got {bounces!r}")
+        allowed = drop_outputs(bounces)
+        outputs = tuple(outputs) if outputs is not None else allowed[:bounces]
+        _check_names(outputs, wrt, allowed)
+        drop(params, H0, bounces)  # validates H0 and the drop eagerly
+
+        def fn(x):
+            d = drop(params.replace(**x), H0, bounces)
+            losses = {f"loss_{c}": jnp.sum(v) for c, v in d.loss_per_bounce.items()}
+            series = {"E": d.E, "t_apex": d.t_apex}
+            values = [
+                losses[name]
+                if name in losses
+                else series[name.rsplit("_", 1)[0]][int(name.rsplit("_", 1)[1])]
+                for name in outputs
+            ]
+            return jnp.stack(values)
+
+        title = f"Sensitivity of a drop from H0 = {float(H0):g} m, {bounces} impacts at most"
     x0 = {name: getattr(params, name) for name in wrt}
-    # no outer jit: jacfwd of the jitted impact compiles several times faster than jit of it
+    # no outer jit: jacfwd of the jitted model compiles several times faster than jit of it
     jac = jax.jacfwd(fn)(x0)
     return Sensitivity(
         outputs=outputs,
@@ -131,5 +173,5 @@ def sensitivity(
         values=fn(x0),
         inputs=jnp.stack([jnp.asarray(x0[name], jnp.float64) for name in wrt]),
         jacobian=jnp.stack([jac[name] for name in wrt], axis=1),
-        title=f"Sensitivity of one impact at v_in = {float(v_in):g} m/s",
+        title=title,
     )

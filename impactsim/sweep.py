@@ -505,10 +505,16 @@ class _Progress:
         if not self.show:
             return
         elapsed = time.perf_counter() - self.start
+        if self.done == 1:
+            self.first = elapsed  # the first block carries the compilation
         if self.tty or self.done == self.todo or elapsed - self.last > 10:
             self.last = elapsed
-            rate = self.done * self.points / max(elapsed, 1e-9)
-            left = (self.todo - self.done) * elapsed / self.done
+            if self.done > 1:  # the rate after compilation, and the time left at that rate
+                per_block = (elapsed - self.first) / (self.done - 1)
+            else:
+                per_block = elapsed
+            rate = self.points / max(per_block, 1e-9)
+            left = (self.todo - self.done) * per_block
             end = "\n" if self.done == self.todo or not self.tty else ""
             print(
                 f"\rsweep: {self.done}/{self.todo} blocks ({self.total} in all), "

@@ -184,3 +184,28 @@ def test_drop_rejects_bad_input():
         im.return_map(p, jnp.array([1e-6, -1e-7]))
     with pytest.raises(ValueError, match="flight"):
         im.drop(p, 0.02, BOUNCES, flight="verlet")
+
+
+def test_drop_sensitivity_against_central_differences():
+    """`sensitivity(..., H0=...)`: apex energies and times by jacfwd through the drop,
+    against central differences of `drop` itself."""
+    p, H0 = im.Params(), 0.02
+    wrt = ("eps", "Vt", "delta", "gamma")
+    outputs = ("E_1", "E_2", "t_apex_2", "loss_cap")
+    sens = im.sensitivity(p, H0=H0, bounces=BOUNCES, outputs=outputs, wrt=wrt)
+    assert sens.jacobian.shape == (4, 4) and "drop from H0 = 0.02" in sens.report()
+
+    def measured(q):
+        d = im.drop(q, H0, BOUNCES)
+        return np.array([d.E[1], d.E[2], d.t_apex[2], np.sum(d.impacts.loss_cap)])
+
+    np.testing.assert_allclose(sens.values, measured(p), rtol=1e-12)
+    for j, name in enumerate(wrt):
+        x = float(getattr(p, name))
+        h = 1e-5 * x
+        fd = (measured(p.replace(**{name: x + h})) - measured(p.replace(**{name: x - h}))) / (2 * h)
+        np.testing.assert_allclose(sens.jacobian[:, j], fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())
+    with pytest.raises(ValueError, match="unknown output"):
+        im.sensitivity(p, H0=H0, bounces=2, outputs=("E_3",))
+    with pytest.raises(ValueError, match="not both"):
+        im.sensitivity(p, 0.6, H0=H0)

@@ -239,3 +239,22 @@ def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
         assert survived.attrs["computed_blocks"] == 12
     for name in local.data_vars:
         np.testing.assert_array_equal(survived[name].values, local[name].values)
+
+
+def test_cli_sweep_writes_store_and_maps(reference, tmp_path, capsys):
+    from impactsim.cli import main
+
+    store, image = tmp_path / "cli.zarr", tmp_path / "maps.png"
+    grid = ["--grid", "Vt=0.01:0.25:2:log", "--grid", f"v_in=0.03:1.5:{CHUNK}"]
+    main(["sweep", *grid, "--chunk", str(CHUNK), "--out", str(store), "--plot", str(image)])
+    out = capsys.readouterr().out
+    assert "2 blocks computed, 0 resumed" in out and "captured:" in out and "largest loss" in out
+    assert image.stat().st_size > 10_000
+    ds = xr.open_zarr(store)
+    np.testing.assert_array_equal(ds.Vt.values, [0.01, 0.25])
+    np.testing.assert_array_equal(ds.v_out.values, reference.v_out.values[[1, 3]])
+    main(["sweep", *grid, "--chunk", str(CHUNK), "--out", str(store), "--no-plot"])
+    assert "0 blocks computed, 2 resumed" in capsys.readouterr().out
+    for bad in ("Vt=0:1", "Vt=0.1:1:5:cubic", "Vt", "Vt=0:1:4:log"):
+        with pytest.raises(SystemExit, match="grid"):
+            main(["sweep", "--grid", bad])
