@@ -13,6 +13,7 @@ from .params import Params  # noqa: E402
 from .restitution import alpha_closed_form, alpha_from_eps, restitution_of_alpha  # noqa: E402
 from .returnmap import ReturnMap  # noqa: E402
 from .sensitivity import Sensitivity, sensitivity  # noqa: E402
+from .sweeps import sweep  # noqa: E402  (xarray, zarr, dask: imported when a sweep runs)
 from .tracking import apex_energies, fit_flights, from_bounce_times  # noqa: E402
 from .trajectory import Trajectory, trajectory  # noqa: E402
 from .trajectory_fit import fit_trajectory  # noqa: E402
@@ -35,6 +36,7 @@ __all__ = [
     "drop",
     "return_map",
     "sensitivity",
+    "sweep",
     "Params",
     "closed_forms",
     "forces",

@@ -324,7 +324,7 @@ def cmd_sweep(args) -> None:
 
     import numpy as np
 
-    from .sweep import sweep
+    from .sweeps import sweep
 
     params = _params(args)
     grid = _parse_grid(args.grid)

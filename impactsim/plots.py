@@ -162,7 +162,7 @@ def plot_sweep(ds, x: str | None = None, y: str | None = None, path=None, title:
 
     **Arguments:**
 
-    - `ds`: the `xarray.Dataset` of `impactsim.sweep.sweep`.
+    - `ds`: the `xarray.Dataset` of `impactsim.sweep`.
     - `x`, `y`: the dimensions on the axes (default: the last two swept; a single swept
       dimension gives line plots instead).
     - `path`, `title`: as for `plot_trajectory`.

@@ -98,7 +98,7 @@ def test_return_map_agrees_with_consecutive_apexes():
 def test_drop_vmaps_over_height_and_params_in_a_sweep():
     """A drop sweep is jit(vmap(drop)) over a grid: each point equals its own drop."""
     pytest.importorskip("xarray")
-    from impactsim.sweep import sweep
+    from impactsim.sweeps import sweep
 
     p = im.Params()
     H0, eps = np.array([0.01, 0.02, 0.04]), np.array([0.7, 0.9])

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import sweep as sweep_module
+from impactsim import sweeps as sweep_module
 from impactsim.impact import CHANNELS
-from impactsim.sweep import make_spec, sweep
+from impactsim.sweeps import make_spec, sweep
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -155,6 +155,7 @@ def test_memory_stays_at_one_block(tmp_path):
             growth.append(tracemalloc.get_traced_memory()[0])
             tracemalloc.reset_peak()
 
+    compiled = sweep_module._program.cache_info().misses
     for n in (4, 4, 40):  # the first run imports zarr and warms caches
         tracemalloc.start()
         grid = {"Vt": np.linspace(0.05, 0.5, n), "v_in": SPEEDS}
@@ -165,14 +166,14 @@ def test_memory_stays_at_one_block(tmp_path):
     assert max(live[4:]) <= min(live[4:]) + one_block, live
     held = 36 * CHUNK * 9 * 8  # what holding the larger sweep's results would add
     assert growth[2] < growth[1] + 0.25 * held, growth
-    assert sweep_module._program.cache_info().currsize == 1  # one program for all sweeps
+    assert sweep_module._program.cache_info().misses <= compiled + 1  # one program for all
 
 
 FORCED_DEVICES = """
 import json, sys
 import numpy as np, jax
 import impactsim as im
-from impactsim.sweep import _local_devices, sweep
+from impactsim.sweeps import _local_devices, sweep
 assert len(_local_devices(0)) == 4
 ds = sweep(im.Params(), {"Vt": np.array(VOLUMES), "v_in": np.linspace(0.03, 1.5, 128)},
            chunk=128, progress=False)
@@ -209,7 +210,7 @@ def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
-        on_dask = sweep(params, DASK_GRID, chunk=CHUNK, client=client, progress=False)
+        on_dask = sweep(params, DASK_GRID, chunk=CHUNK, client=client, progress=False, timeout=600)
         for name in local.data_vars:
             np.testing.assert_array_equal(on_dask[name].values, local[name].values)
 
@@ -234,6 +235,7 @@ def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
             out=store,
             progress=False,
             on_block=kill_a_busy_worker,
+            timeout=600,
         )
         assert killed and killed["in_flight"] > 0, killed
         assert survived.attrs["computed_blocks"] == 12

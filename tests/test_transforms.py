@@ -1,5 +1,6 @@
 """jit, vmap and derivatives of `impact`; a second integrator (diffrax) and scipy agree."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -55,21 +56,33 @@ def test_forward_gradients_match_central_differences():
             assert abs(ad - fd) <= 1e-5 * scale, (field, out, ad, fd)
 
 
+def _zero_cotangent(x):
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)  # integer and bool outputs (stuck, steps)
+
+
 def test_reverse_mode_equals_forward_mode_and_is_finite_for_every_field():
+    """One reverse-mode program (`jax.vjp` of the whole result with respect to every field
+    and v_in) serves a rebound and a captured grain, and any output's cotangent."""
+
+    def pullback(q, v, output):
+        result, vjp = jax.vjp(im.impact, q, jnp.float64(v))
+        cotangent = jax.tree.map(_zero_cotangent, result)
+        cotangent = eqx.tree_at(lambda r: getattr(r, output), cotangent, jnp.float64(1.0))
+        return vjp(cotangent)
+
     p, v = im.Params(), 0.6
-    grad = jax.grad(lambda q: im.impact(q, v).v_out)(p)
+    grad, dv = pullback(p, v, "v_out")
     jac = _jacobian(p, v)["v_out"]
     for name in p.float_fields():
         g, j = float(getattr(grad, name)), float(jac[name])
         assert np.isfinite(g)
         assert g == pytest.approx(j, rel=1e-10, abs=1e-300)
-    dv = jax.grad(lambda v: im.impact(p, v).v_out)(v)
     assert np.isfinite(float(dv)) and float(dv) > 0
-
-
-def test_gradients_finite_for_a_captured_grain():
-    grad = jax.grad(lambda q: im.impact(q, 0.05).E_out)(im.Params())
-    assert all(np.isfinite(float(x)) for x in grad.float_fields().values())
+    # a grain captured by the bridge: finite gradients of the energy left
+    caught, _ = pullback(p, 0.05, "E_out")
+    assert all(np.isfinite(float(x)) for x in caught.float_fields().values())
 
 
 CASES = [

@@ -60,24 +60,12 @@ DROP_SWEEP_OUTPUTS = {
     "t_apex": "s",
     "num_impacts": "",
     "captured": "",
-    "loss_dry": "J",
-    "loss_cap": "J",
-    "loss_visc": "J",
-    "loss_air": "J",
+    **{f"loss_{c}": "J" for c in CHANNELS},
     "dominant": "",
 }
-DEFAULT_IMPACT_OUTPUTS = (
-    "v_out",
-    "eps_eff",
-    "loss_dry",
-    "loss_cap",
-    "loss_visc",
-    "loss_air",
-    "t_contact",
-    "stuck",
-    "dominant",
-)
-DEFAULT_DROP_OUTPUTS = ("E", "num_impacts", "captured", *(f"loss_{c}" for c in CHANNELS))
+LOSSES = tuple(f"loss_{c}" for c in CHANNELS)
+DEFAULT_IMPACT_OUTPUTS = ("v_out", "eps_eff", *LOSSES, "t_contact", "stuck", "dominant")
+DEFAULT_DROP_OUTPUTS = ("E", "num_impacts", "captured", *LOSSES)
 DIMENSION_UNITS = {name: FIELD_RANGES[name][4] for name in FIELD_RANGES} | {
     "v_in": "m/s",
     "H0": "m",
@@ -540,6 +528,7 @@ def sweep(
     overwrite: bool = False,
     progress: bool | None = None,
     on_block: Callable[[int], None] | None = None,
+    timeout: float | None = None,
     rtol: float = 1e-10,
     atol: float = 1e-10,
     max_steps: int = 16384,
@@ -567,6 +556,8 @@ def sweep(
     - `overwrite`: start `out` afresh even when it holds this sweep or another one.
     - `progress`: show a progress line on stderr (None: when there is more than one block).
     - `on_block`: called with each finished block's index (after it is stored).
+    - `timeout`: with `client`, give up (`TimeoutError`) when the blocks are not all done
+      within this many seconds; finished blocks stay in `out`. None: wait as long as it takes.
     - `rtol`, `atol`, `max_steps`: the solver's options (see `impact`).
 
     **Returns:**
@@ -616,7 +607,7 @@ def sweep(
     else:
         distributed = _require("distributed")
         futures = {client.submit(compute_block, spec, i, pure=False, retries=2): i for i in todo}
-        for future in distributed.as_completed(futures):
+        for future in distributed.as_completed(futures, timeout=timeout):
             store(futures.pop(future), future.result())
             future.release()
 
