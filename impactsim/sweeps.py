@@ -65,7 +65,7 @@ DROP_SWEEP_OUTPUTS = {
 }
 LOSSES = tuple(f"loss_{c}" for c in CHANNELS)
 DEFAULT_IMPACT_OUTPUTS = ("v_out", "eps_eff", *LOSSES, "t_contact", "stuck", "dominant")
-DEFAULT_DROP_OUTPUTS = ("E", "num_impacts", "captured", *LOSSES)
+DEFAULT_DROP_OUTPUTS = ("E", "num_impacts", "captured", *LOSSES, "dominant")
 DIMENSION_UNITS = {name: FIELD_RANGES[name][4] for name in FIELD_RANGES} | {
     "v_in": "m/s",
     "H0": "m",
@@ -504,9 +504,13 @@ class _Progress:
             rate = self.points / max(per_block, 1e-9)
             left = (self.todo - self.done) * per_block
             end = "\n" if self.done == self.todo or not self.tty else ""
+            speed = (
+                f"{rate:,.0f} points/s, {left:.0f} s left"
+                if self.done > 1
+                else f"the first includes compilation ({elapsed:.0f} s)"
+            )
             print(
-                f"\rsweep: {self.done}/{self.todo} blocks ({self.total} in all), "
-                f"{rate:,.0f} points/s, {left:.0f} s left   ",
+                f"\rsweep: {self.done}/{self.todo} blocks ({self.total} in all), {speed}   ",
                 end=end,
                 file=sys.stderr,
                 flush=True,
