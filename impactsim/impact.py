@@ -324,6 +324,15 @@ def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> Imp
     return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked)
 
 
+def check_solver_options(rtol, atol, max_steps) -> None:
+    """The solver options of `impact` (and of sweeps built on it), checked eagerly."""
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if not (isinstance(value, int | float) and 0 < value < 1 and math.isfinite(value)):
+            raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
+    if not (isinstance(max_steps, int) and max_steps > 0):
+        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+
+
 def impact(
     params: Params,
     v_in: ArrayLike,
@@ -367,11 +376,7 @@ def impact(
             raise ValueError(
                 f"v_in = {arr!r} m/s: the impact speed must be finite and > 0 (downwards)"
             )
-    for name, value in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(value, int | float) and 0 < value < 1 and math.isfinite(value)):
-            raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
-    if not (isinstance(max_steps, int) and max_steps > 0):
-        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    check_solver_options(rtol, atol, max_steps)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     return _impact_jit(params, jnp.asarray(v_in, jnp.float64), rtol, atol, max_steps, backend)

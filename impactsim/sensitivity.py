@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .drop import drop
+from .drop import _prepare_drop, drop
 from .impact import CHANNELS, impact
 from .params import FIELD_RANGES, Params
 
@@ -144,12 +144,11 @@ def sensitivity(
 
         title = f"Sensitivity of one impact at v_in = {float(v_in):g} m/s"
     else:
-        if not (isinstance(bounces, int) and bounces > 0):
-            raise ValueError(f"bounces must be a positive int, got {bounces!r}")
+        # validates params, H0 and bounces eagerly, without running the drop
+        _prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, "auto")
         allowed = drop_outputs(bounces)
         outputs = tuple(outputs) if outputs is not None else allowed[:bounces]
         _check_names(outputs, wrt, allowed)
-        drop(params, H0, bounces)  # validates H0 and the drop eagerly
 
         def fn(x):
             d = drop(params.replace(**x), H0, bounces)

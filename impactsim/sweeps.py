@@ -33,7 +33,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .drop import _check_drop_params, drop
-from .impact import CHANNELS, impact
+from .impact import CHANNELS, check_solver_options, impact
 from .params import FIELD_RANGES, Params, describe_range, in_range
 
 # what a sweep can compute, with units (attributes of the Dataset's variables)
@@ -228,11 +228,7 @@ def make_spec(
             raise ValueError(f"H0 = {lowest!r} m must lie above the film (h_film = {film!r} m)")
     if not (isinstance(chunk, int) and chunk > 0):
         raise ValueError(f"chunk must be a positive int (points per block), got {chunk!r}")
-    for name, value in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(value, float) and 0 < value < 1):
-            raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
-    if not (isinstance(max_steps, int) and max_steps > 0):
-        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    check_solver_options(rtol, atol, max_steps)
     shape = tuple(len(v) for v in values.values())
     return SweepSpec(
         mode=mode,
@@ -361,7 +357,7 @@ def _check_finite(spec: SweepSpec, index: int, block: dict) -> None:
 # --- the Dataset and the Zarr store -------------------------------------------------------
 
 
-def _template(spec: SweepSpec, params: Params, lazy: bool):
+def _template(spec: SweepSpec, lazy: bool):
     """The sweep's Dataset with every variable unfilled (NaN, False, -1): numpy arrays,
     or, `lazy`, dask arrays chunked by block (so `to_zarr(compute=False)` writes metadata)."""
     xr = _require("xarray")
@@ -439,7 +435,7 @@ def _long(name: str) -> str:
     }.get(name, name.replace("_", " "))
 
 
-def _open_store(spec: SweepSpec, params: Params, out, overwrite: bool):
+def _open_store(spec: SweepSpec, out, overwrite: bool):
     """Create the Zarr store for `spec`, or reopen it to resume; the done flags."""
     zarr = _require("zarr")
     path = os.fspath(out)
@@ -456,7 +452,7 @@ def _open_store(spec: SweepSpec, params: Params, out, overwrite: bool):
             )
         return group, np.asarray(group[_DONE][:]).astype(bool)
     with _quiet_zarr():
-        _template(spec, params, lazy=True).to_zarr(path, mode="w", compute=False)
+        _template(spec, lazy=True).to_zarr(path, mode="w", compute=False)
     group = zarr.open_group(path, mode="r+")
     return group, np.zeros(spec.num_blocks, bool)
 
@@ -585,11 +581,11 @@ def sweep(
     )
     _local_devices(spec.devices)  # a clear error before any work
     if out is not None:
-        group, done = _open_store(spec, params, out, overwrite)
+        group, done = _open_store(spec, out, overwrite)
         result = None
     else:
         group, done = None, np.zeros(spec.num_blocks, bool)
-        result = _template(spec, params, lazy=False)
+        result = _template(spec, lazy=False)
     todo = [i for i in range(spec.num_blocks) if not done[i]]
     bar = _Progress(spec, len(todo), progress)
 
