@@ -10,10 +10,13 @@ solver serves them all (one file: one process under pytest-xdist, one compilatio
 import json
 import math
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import impactsim as im
+from impactsim import fitting
 from impactsim.cli import main
 from impactsim.fitfile import load_fit_file
 from impactsim.fitting import (
@@ -215,16 +218,25 @@ def test_robust_loss_resists_outliers(clean_maps):
         fit_return_map(spoiled, WATER, free, loss="l1")
 
 
-def test_failures_say_why(clean_maps):
+def test_failures_say_why(clean_maps, monkeypatch):
     data = noisy(WATER_E, clean_maps["water"], seed=1)
     with pytest.raises(FitError, match="captures every bounce"):
         fit_return_map(data, WATER.replace(eps=0.05), ("eps", "Vt"))
-    # water (seed 7), from a start whose bridge captures most bounces: the trust region
-    # stalls on the capture threshold (the model jumps to 0 there)
-    stalls = noisy(WATER_E, clean_maps["water"], seed=7)
-    start = WATER.replace(eps=0.5, Vt=2.5, delta=1e-4)
-    with pytest.raises(FitError, match="no convergence within 200"):
-        fit_return_map(stalls, start, priors={"Vt": (0.25, 0.06)}, profiles=())
+    # A spent step budget. The solver's own report of it, on a cheap problem (Rosenbrock's
+    # valley, 2 steps from far away), then its translation into FitError on a real fit
+    # (a different fit_steps would compile the simulator's solver again: ~1 min).
+    rosenbrock = lambda z, args: jnp.stack([10 * (z[1] - z[0] ** 2), 1 - z[0]])  # noqa: E731
+    spent = fitting._solve(rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-8, 2)
+    assert int(spent.code) == 1 and int(spent.steps) == 2
+    real_solve = fitting._Problem.solve
+
+    def solve_spending_the_budget(self, z0, held=None):
+        return eqx.tree_at(lambda s: s.code, real_solve(self, z0, held), jnp.asarray(1))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(fitting._Problem, "solve", solve_spending_the_budget)
+        with pytest.raises(FitError, match="no convergence within 200 .* raise fit_steps"):
+            fit_return_map(data, WATER, ("eps", "Vt"), profiles=())
     with pytest.raises(ValueError, match="not finite"):
         im.ReturnMap(WATER_E, np.r_[clean_maps["water"][:-1], np.nan], np.full(15, SIGMA))
     with pytest.raises(ValueError, match="unknown parameter 'colour'"):

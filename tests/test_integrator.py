@@ -1,0 +1,90 @@
+"""The fused Dopri8 integrator on problems with known solutions: order, events, derivatives.
+
+The impact tests check the integrator through the physics; these check it alone, on the
+harmonic oscillator y'' = -omega^2 y (y(0) = 1, y'(0) = 0), whose solution, first zero
+(t = pi / (2 omega)) and energy integrals are closed forms.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from impactsim.integrator import _rk_step, integrate_to_event
+
+
+def _oscillator(y, omega):
+    # (position, velocity, q = int position^2 dt, time): q is a quadrature, nothing reads it
+    return jnp.stack([y[1], -(omega**2) * y[0], y[0] ** 2, jnp.ones_like(y[0])])
+
+
+def _field(y, omega):
+    return tuple(_oscillator(jnp.stack(y), omega))
+
+
+def test_step_has_order_eight():
+    """Global error at t = 6 over N fixed steps falls like N^-8 (Dopri8's order)."""
+    omega, T = 1.3, 6.0
+    step = jax.jit(lambda y, k, h: _rk_step(_field, y, h, k, omega, None))
+
+    def error(n):
+        y = (jnp.float64(1.0), jnp.float64(0.0), jnp.float64(0.0), jnp.float64(0.0))
+        k = _field(y, omega)
+        for _ in range(n):
+            y, _, k = step(y, k, T / n)
+        return abs(float(y[0]) - np.cos(omega * T))
+
+    errors = np.array([error(n) for n in (6, 12, 24)])  # 2e-6 .. 7e-12: above rounding
+    orders = np.log2(errors[:-1] / errors[1:])
+    # 8 in general; this linear problem shows ~9.2 (the tableau's linear order is higher)
+    assert np.all((orders > 7.5) & (orders < 10.0)), orders
+
+
+def _first_zero(omega, reads=(0, 1), rtol=1e-12):
+    y0 = jnp.array([1.0, 0.0, 0.0, 0.0])
+    t, y, fired, steps, ok = integrate_to_event(
+        _oscillator,
+        y0,
+        omega,
+        [lambda y, omega: y[0]],
+        [False],
+        jnp.zeros((), bool),
+        rtol=rtol,
+        atol=rtol,
+        max_steps=1000,
+        h0=0.1,
+        reads=reads,
+    )
+    return t, y, fired[0], ok
+
+
+def test_event_time_and_state_are_exact():
+    omega = 1.3
+    t, y, fired, ok = _first_zero(jnp.float64(omega))
+    assert bool(fired) and bool(ok)
+    np.testing.assert_allclose(float(t), np.pi / (2 * omega), rtol=1e-12)
+    np.testing.assert_allclose(float(y[0]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(float(y[1]), -omega, rtol=1e-11)
+    # the quadrature q = int cos^2(omega t) dt = pi / (4 omega) and the clock t itself
+    np.testing.assert_allclose(float(y[2]), np.pi / (4 * omega), rtol=1e-11)
+    np.testing.assert_allclose(float(y[3]), float(t), rtol=1e-13)
+
+
+def test_quadratures_need_not_be_formed_inside_a_step():
+    """`reads` leaves the quadratures out of stage inputs: the same numbers, to rounding."""
+    omega = jnp.float64(0.7)
+    t_all, y_all, _, _ = _first_zero(omega, reads=None)
+    t_two, y_two, _, _ = _first_zero(omega, reads=(0, 1))
+    np.testing.assert_allclose(float(t_two), float(t_all), rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(y_two), np.asarray(y_all), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("omega", [0.7, 2.0])
+def test_event_time_derivative_is_the_implicit_one(omega):
+    """d t* / d omega = -pi / (2 omega^2), through the steps and the located event."""
+    dt = jax.jacfwd(lambda w: _first_zero(w)[0])(jnp.float64(omega))
+    np.testing.assert_allclose(float(dt), -np.pi / (2 * omega**2), rtol=1e-9)
+    dv = jax.jacfwd(lambda w: _first_zero(w)[1][1])(jnp.float64(omega))
+    np.testing.assert_allclose(float(dv), -1.0, rtol=1e-9)  # v(t*) = -omega
