@@ -12,7 +12,7 @@ Event location: with y(theta) the RK step of size theta h from the last accepted
 event time solves g(theta) = cond(y(theta)) = 0 on the bracket (0, 1]. The step map is as
 accurate as any accepted step, so the event state is too. Illinois regula falsi on the
 step's dense output (cheap: no force evaluations) finds theta to ~1e-7, and one Newton step
-on the step map itself, with g' from a JVP, squares that error. Why not regula falsi on the
+on the step map itself, with g' from the field at the located point, squares that error. Why not regula falsi on the
 step map: each iteration is a full RK step, and under `vmap` the loop runs until the
 slowest member converges (grazing events took up to 44 iterations, more than the whole
 integration).
@@ -47,70 +47,37 @@ _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 
 
-# The state is carried as a tuple of scalars, not a vector: under `vmap` every component is
-# then its own contiguous batch array and a whole step fuses into elementwise loops (a
-# stacked (batch, n) state interleaves the components and cost ~1.5-2.5x more per step).
-State = tuple
-
-
-def _split(vector) -> State:
-    return tuple(vector[i] for i in range(vector.shape[0]))
-
-
-def _axpy(y: State, h, direction) -> State:
-    """y + h direction, leaving the components where `direction` is None as they are."""
-    return tuple(a if d is None else a + h * d for a, d in zip(y, direction))
-
-
-def _combine(coefficients, ks: list[State], reads=None) -> list:
-    """sum_j c_j k_j per component (None for components outside `reads`).
-
-    `coefficients` may be numbers (zeros are skipped) or traced weights.
-    """
-    total = [None] * len(ks[0])
+def _combine(coefficients, ks):
+    total = None
     for c, k in zip(coefficients, ks):
-        if isinstance(c, float) and c == 0.0:
-            continue
-        for i in range(len(k)) if reads is None else reads:
-            term = c * k[i]
-            total[i] = term if total[i] is None else total[i] + term
+        if c != 0.0:
+            total = c * k if total is None else total + c * k
     return total
 
 
-def _on_tuples(rhs):
-    """`rhs(y, args)` on vectors, as a map from State to State."""
-
-    def field(y: State, args) -> State:
-        return _split(rhs(jnp.stack(y), args))
-
-    return field
-
-
-def _stages(field, y: State, h, k0: State, args, reads) -> list[State]:
-    """The stages of a step; a stage's input only has the components in `reads` (the
-    others are quadratures that no rate depends on: their stage values are never needed)."""
+def _stages(rhs, y, h, k0, args):
     ks = [k0]
     for a_row in _A:
-        ks.append(field(_axpy(y, h, _combine(a_row, ks, reads)), args))
+        ks.append(rhs(y + h * _combine(a_row, ks), args))
     return ks  # FSAL: the last stage is evaluated at y1 itself
 
 
-def _rk_step(field, y: State, h, k0: State, args, reads):
-    """One Dopri8 step of size h from y (k0 = f(y)): (y1, error estimate, f(y1))."""
-    ks = _stages(field, y, h, k0, args, reads)
-    error = tuple(h * e for e in _combine(_B_ERR, ks))
-    return _axpy(y, h, _combine(_B, ks)), error, ks[-1]
+def rk_step(rhs, y, h, k0, args):
+    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
+    ks = _stages(rhs, y, h, k0, args)
+    y1 = y + h * _combine(_B, ks)
+    err = h * _combine(_B_ERR, ks)
+    return y1, err, ks[-1]
 
 
-def _dense_output(y: State, h, ks: list[State], theta, reads) -> State:
-    """diffrax's Dopri8 interpolant at y(t + theta h), from the 14 stages of the step
-    (components in `reads` only).
+def _dense_output(y, h, ks, theta):
+    """diffrax's Dopri8 interpolant at y(t + theta h), from the 14 stages of the step.
 
     About h^6 accurate (rtol 1e-10 steps: ~1e-7), against h^9 for the step map, so it
     only finds the event time to start Newton.
     """
-    weights = [jnp.polyval(jnp.asarray(c), theta) * theta for c in _DENSE]
-    return _axpy(y, h, _combine(weights, ks, reads))
+    weights = jnp.stack([jnp.polyval(jnp.asarray(c), theta) for c in _DENSE]) * theta
+    return y + h * jnp.tensordot(weights, jnp.stack(ks), axes=1)
 
 
 def _crossed(old, new, up: bool):
@@ -139,7 +106,6 @@ def integrate_to_event(
     max_steps: int,
     h0: float = 1e-3,
     t_max: float = 1e6,
-    reads: Sequence[int] | None = None,
 ) -> tuple[Float[Array, ""], Float[Array, " n"], list[Bool[Array, ""]], Int[Array, ""], Bool]:
     """Integrate y' = rhs(y) from t = 0 until one of `conditions` crosses zero.
 
@@ -152,10 +118,6 @@ def integrate_to_event(
     - `skip`: end before the first step (a masked batch member).
     - `rtol`, `atol`: tolerances of the RMS error norm; `max_steps`: accepted plus
       rejected steps allowed; `h0`: first trial step; `t_max`: time budget.
-    - `reads`: the components that `rhs` and `conditions` read (None: all). The others
-      must be quadratures (accumulated integrals such as the losses, on which no rate
-      depends): they are still integrated and error-controlled, but their values inside a
-      step (stage inputs, interpolant) are never formed.
 
     **Returns:**
 
@@ -164,14 +126,9 @@ def integrate_to_event(
     """
 
     skip = jnp.asarray(skip, bool)
-    field = _on_tuples(rhs)
 
-    def values(y: State) -> State:
-        vector = jnp.stack(y)
-        return tuple(c(vector, args) for c in conditions)
-
-    def select(flag, a: State, b: State) -> State:
-        return tuple(jnp.where(flag, x, z) for x, z in zip(a, b))
+    def values(y):
+        return jnp.stack([c(y, args) for c in conditions])
 
     def cond_fn(carry):
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
@@ -180,12 +137,9 @@ def integrate_to_event(
     def body_fn(carry):
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
         h = jax.lax.stop_gradient(h)
-        y1, err, k1 = _rk_step(field, y, h, k, args, reads)
-        squares = [
-            (e / (atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)))) ** 2
-            for e, a, b in zip(err, y, y1)
-        ]
-        error = jnp.sqrt(sum(squares) / len(squares))
+        y1, err, k1 = rk_step(rhs, y, h, k, args)
+        scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
+        error = jnp.sqrt(jnp.mean((err / scale) ** 2))
         error = jnp.where(jnp.isfinite(error), error, jnp.inf)
         accept = error <= 1.0
         factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
@@ -198,54 +152,42 @@ def integrate_to_event(
         # on an event, keep the state before the step and its size: located below
         return (
             jnp.where(move, t + h, t),
-            select(move, y1, y),
-            select(move, k1, k),
+            jnp.where(move, y1, y),
+            jnp.where(move, k1, k),
             jnp.where(any_hit, h, h_next),
-            select(move, g1, g),
+            jnp.where(move, g1, g),
             g1,  # on an event: the condition values at the end of the firing step
             steps + 1,
             any_hit,
-            tuple(hit),
+            jnp.stack(hit),
             ~accept,
         )
 
     n_events = len(conditions)
-    y_start = _split(y0)
-    k0 = field(y_start, args)
-    g0 = values(y_start)
-    false = jnp.zeros((), bool)
+    k0 = rhs(y0, args)
+    g0 = values(y0)
     init = (
         jnp.zeros((), y0.dtype),
-        y_start,
+        y0,
         k0,
         jnp.asarray(h0, y0.dtype),
         g0,
         g0,
         jnp.zeros((), jnp.int32),
         skip,
-        (false,) * n_events,
-        false,
+        jnp.zeros((n_events,), bool),
+        jnp.zeros((), bool),
     )
     t, y, k, h, g, g_end, steps, done, fired, _ = jax.lax.while_loop(cond_fn, body_fn, init)
     hit = done & ~skip
-    fired = jnp.stack(fired)
 
-    t_final, y_final, index = _locate(
-        field, values, directions, t, y, k, h, g, g_end, fired, hit, args, reads
-    )
-    fired_flags = [hit & (index == i) for i in range(n_events)]
-    return t_final, y_final, fired_flags, steps, done
-
-
-def _locate(field, values, directions, t, y: State, k: State, h, g, g_end, fired, hit, args, reads):
-    """The event time, state and condition index inside the step [t, t + h] that fired."""
-    g, g_end = jnp.stack(g), jnp.stack(g_end)
+    # --- locate the event inside the step [t, t + h] ---------------------------------
     index = jnp.argmax(fired)
     g_start, g_stop = g[index], g_end[index]
-    ks = jax.lax.stop_gradient(_stages(field, y, h, k, args, reads))
+    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args))
 
     def interpolated_value(theta):
-        return jnp.stack(values(_dense_output(y, h, ks, theta, reads)))[index]
+        return values(_dense_output(y, h, ks, theta))[index]
 
     theta = jax.lax.stop_gradient(_illinois(interpolated_value, g_start, g_stop, hit))
 
@@ -253,7 +195,7 @@ def _locate(field, values, directions, t, y: State, k: State, h, g, g_end, fired
     # grain that rises just past the rupture gap and falls back turns (the speed event
     # fires) above s_c. So check every other condition at the located point; one that has
     # already crossed fired earlier, and is located on (0, theta) instead.
-    g_at = jax.lax.stop_gradient(jnp.stack(values(_dense_output(y, h, ks, theta, reads))))
+    g_at = jax.lax.stop_gradient(values(_dense_output(y, h, ks, theta)))
     earlier, any_earlier = _first(
         [(index != i) & _crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
     )
@@ -262,7 +204,7 @@ def _locate(field, values, directions, t, y: State, k: State, h, g, g_end, fired
     theta_before = theta
 
     def interpolated_earlier(fraction):
-        return jnp.stack(values(_dense_output(y, h, ks, fraction * theta_before, reads)))[index]
+        return values(_dense_output(y, h, ks, fraction * theta_before))[index]
 
     fraction = _illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
     theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
@@ -273,17 +215,17 @@ def _locate(field, values, directions, t, y: State, k: State, h, g, g_end, fired
     # derivative, which the step map's matches to its local error (~rtol); it comes free
     # (FSAL: the step's last stage is f at its end), where a JVP of the step would cost two
     # more steps. The error of the linear move is ~ correction^2 ~ 1e-14.
-    y_theta, _, k_theta = _rk_step(field, y, theta * h, k, args, reads)
-    dy_dtheta = tuple(h * x for x in k_theta)
-    g_theta, dg_dtheta = jax.jvp(lambda z: jnp.stack(values(z))[index], (y_theta,), (dy_dtheta,))
-    y_theta, dy_dtheta = jnp.stack(y_theta), jnp.stack(dy_dtheta)
+    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args)
+    dy_dtheta = h * k_theta
+    g_theta, dg_dtheta = jax.jvp(lambda z: values(z)[index], (y_theta,), (dy_dtheta,))
     dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))
     usable = hit & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
     correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
-    y_final = jnp.where(hit, y_theta + correction * dy_dtheta, jnp.stack(y))
+    y_final = jnp.where(hit, y_theta + correction * dy_dtheta, y)
     t_final = t + jnp.where(hit, (theta + correction) * h, 0.0)
-    return t_final, y_final, index
+    fired_flags = [hit & (index == i) for i in range(n_events)]
+    return t_final, y_final, fired_flags, steps, done
 
 
 def _illinois(fn, g_lo, g_hi, active):

@@ -261,10 +261,6 @@ def _scaled_condition(condition):
 
 
 BACKENDS = ("rk", "diffrax")
-# What the force laws, clocks and events read of the scaled state: s, v and the clock's
-# extra component (sigma, or the time, which nothing reads but costs little); the four
-# losses are quadratures.
-_READS = (0, 1)
 
 
 def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
@@ -339,7 +335,6 @@ def run_phase(
             max_steps=max_steps,
             h0=phase.h0,
             t_max=t1,  # sigma >= t: a budget in t is one in sigma
-            reads=_READS if phase.clock is None else _READS + (6,),
         )
     elif backend == "diffrax":
         t, y, fired, steps, ok = _solve_diffrax(*problem, rtol, atol, max_steps, t1)

@@ -12,26 +12,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.integrator import _rk_step, integrate_to_event
+from impactsim.integrator import integrate_to_event, rk_step
 
 
 def _oscillator(y, omega):
-    # (position, velocity, q = int position^2 dt, time): q is a quadrature, nothing reads it
+    # (position, velocity, q = int position^2 dt, time)
     return jnp.stack([y[1], -(omega**2) * y[0], y[0] ** 2, jnp.ones_like(y[0])])
-
-
-def _field(y, omega):
-    return tuple(_oscillator(jnp.stack(y), omega))
 
 
 def test_step_has_order_eight():
     """Global error at t = 6 over N fixed steps falls like N^-8 (Dopri8's order)."""
     omega, T = 1.3, 6.0
-    step = jax.jit(lambda y, k, h: _rk_step(_field, y, h, k, omega, None))
+    step = jax.jit(lambda y, k, h: rk_step(_oscillator, y, h, k, omega))
 
     def error(n):
-        y = (jnp.float64(1.0), jnp.float64(0.0), jnp.float64(0.0), jnp.float64(0.0))
-        k = _field(y, omega)
+        y = jnp.array([1.0, 0.0, 0.0, 0.0])
+        k = _oscillator(y, omega)
         for _ in range(n):
             y, _, k = step(y, k, T / n)
         return abs(float(y[0]) - np.cos(omega * T))
@@ -42,7 +38,7 @@ def test_step_has_order_eight():
     assert np.all((orders > 7.5) & (orders < 10.0)), orders
 
 
-def _first_zero(omega, reads=(0, 1), rtol=1e-12):
+def _first_zero(omega, rtol=1e-12):
     y0 = jnp.array([1.0, 0.0, 0.0, 0.0])
     t, y, fired, steps, ok = integrate_to_event(
         _oscillator,
@@ -55,7 +51,6 @@ def _first_zero(omega, reads=(0, 1), rtol=1e-12):
         atol=rtol,
         max_steps=1000,
         h0=0.1,
-        reads=reads,
     )
     return t, y, fired[0], ok
 
@@ -70,15 +65,6 @@ def test_event_time_and_state_are_exact():
     # the quadrature q = int cos^2(omega t) dt = pi / (4 omega) and the clock t itself
     np.testing.assert_allclose(float(y[2]), np.pi / (4 * omega), rtol=1e-11)
     np.testing.assert_allclose(float(y[3]), float(t), rtol=1e-13)
-
-
-def test_quadratures_need_not_be_formed_inside_a_step():
-    """`reads` leaves the quadratures out of stage inputs: the same numbers, to rounding."""
-    omega = jnp.float64(0.7)
-    t_all, y_all, _, _ = _first_zero(omega, reads=None)
-    t_two, y_two, _, _ = _first_zero(omega, reads=(0, 1))
-    np.testing.assert_allclose(float(t_two), float(t_all), rtol=1e-14)
-    np.testing.assert_allclose(np.asarray(y_two), np.asarray(y_all), rtol=1e-13, atol=1e-15)
 
 
 @pytest.mark.parametrize("omega", [0.7, 2.0])
