@@ -12,10 +12,10 @@ Event location: with y(theta) the RK step of size theta h from the last accepted
 event time solves g(theta) = cond(y(theta)) = 0 on the bracket (0, 1]. The step map is as
 accurate as any accepted step, so the event state is too. Illinois regula falsi on the
 step's dense output (cheap: no force evaluations) finds theta to ~1e-7, and one Newton step
-on the step map itself, with g' from the field at the located point, squares that error. Why not regula falsi on the
-step map: each iteration is a full RK step, and under `vmap` the loop runs until the
-slowest member converges (grazing events took up to 44 iterations, more than the whole
-integration).
+on the step map itself, with g' from the field at the located point, squares that error.
+Why not regula falsi on the step map: each iteration is a full RK step, and under `vmap` the
+loop runs until the slowest member converges (grazing events took up to 44 iterations, more
+than the whole integration).
 Derivatives: the step sizes are held fixed (stop_gradient), and the Newton step's tangent is
 the implicit-function-theorem tangent -g_params / g_theta, so event-time derivatives are
 exact for the discrete scheme.

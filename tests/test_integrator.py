@@ -34,7 +34,7 @@ def test_step_has_order_eight():
 
     errors = np.array([error(n) for n in (6, 12, 24)])  # 2e-6 .. 7e-12: above rounding
     orders = np.log2(errors[:-1] / errors[1:])
-    # 8 in general; this linear problem shows ~9.2 (the tableau's linear order is higher)
+    # 8 in general; measured ~9.2 on this linear problem at these step counts
     assert np.all((orders > 7.5) & (orders < 10.0)), orders
 
 
@@ -67,10 +67,14 @@ def test_event_time_and_state_are_exact():
     np.testing.assert_allclose(float(y[3]), float(t), rtol=1e-13)
 
 
+def _event_time_and_speed(omega):
+    t, y, _, _ = _first_zero(omega)
+    return t, y[1]
+
+
 @pytest.mark.parametrize("omega", [0.7, 2.0])
 def test_event_time_derivative_is_the_implicit_one(omega):
     """d t* / d omega = -pi / (2 omega^2), through the steps and the located event."""
-    dt = jax.jacfwd(lambda w: _first_zero(w)[0])(jnp.float64(omega))
+    dt, dv = jax.jacfwd(_event_time_and_speed)(jnp.float64(omega))
     np.testing.assert_allclose(float(dt), -np.pi / (2 * omega**2), rtol=1e-9)
-    dv = jax.jacfwd(lambda w: _first_zero(w)[1][1])(jnp.float64(omega))
     np.testing.assert_allclose(float(dv), -1.0, rtol=1e-9)  # v(t*) = -omega
