@@ -2,7 +2,8 @@
 `impactsim drop --height 0.02 --bounces 12 [--plot]`, `impactsim track TRAJECTORY.csv`,
 `impactsim fit fits/paper-like/fit.toml` or `impactsim fit DATA.csv --free eps,Vt --set eta=0.01`,
 `impactsim sensitivity --v-in 0.6` (or `--height 0.02` for a drop's apex energies),
-`impactsim sweep --grid Vt=0.001:0.5:40:log --grid v_in=0.05:2:60 --out sweep.zarr`."""
+`impactsim sweep --grid Vt=0.001:0.5:40:log --grid v_in=0.05:2:60 --out sweep.zarr`,
+`impactsim cache info|clear` (JAX's persistent compilation cache)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from .drop import drop
 from .impact import impact
 from .params import FIELD_RANGES, Params
 from .report import channel_table, drop_table
+from .results import to_host
 
 
 def _parse_sets(items: list[str]) -> dict:
@@ -47,7 +49,7 @@ def _params(args) -> Params:
 
 def cmd_impact(args) -> None:
     params = _params(args)
-    result = _run(impact, params, args.v_in)
+    result = to_host(_run(impact, params, args.v_in))
     print(channel_table(result, f"One impact at {args.v_in} m/s"))
 
 
@@ -57,13 +59,14 @@ def cmd_reproduce(args) -> None:
     v_drop = math.sqrt(2 * float(params.g) * H0)
     print("impactsim: the paper's experiment (Fingerle & Herminghaus), 1 mm glass bead on")
     print("wet glass, Vt = 0.25, eps = 0.82 (physics.md defaults)\n")
-    print(channel_table(impact(params, 0.6), "1. One impact at 0.6 m/s (physics.md section 8)"))
+    one = to_host(_run(impact, params, 0.6))
+    print(channel_table(one, "1. One impact at 0.6 m/s (physics.md section 8)"))
     print()
     title = (
         f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
         f"{v_drop:.4f} m/s)"
     )
-    print(drop_table(drop(params, H0, args.bounces), title))
+    print(drop_table(to_host(_run(drop, params, H0, args.bounces)), title))
     print("\nClosed forms (physics.md section 5) for these parameters:")
     rows = [
         ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
@@ -80,18 +83,20 @@ def cmd_reproduce(args) -> None:
 
 def _run(fn, *args, **kwargs):
     """Call `fn`; bad input and run-time model errors become a one-line message."""
-    import equinox as eqx
-    import jax
-
     from .fitting import FitError
+    from .results import SimulationError
 
     try:
         return fn(*args, **kwargs)
-    except (ValueError, OSError, FitError, FloatingPointError, ImportError) as error:
+    except (
+        ValueError,
+        OSError,
+        FitError,
+        SimulationError,
+        FloatingPointError,
+        ImportError,
+    ) as error:
         raise SystemExit(f"error: {error}") from None
-    except (eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError) as error:
-        first = str(error).strip().splitlines()
-        raise SystemExit(f"error: {first[0] if first else error}") from None
 
 
 def cmd_drop(args) -> None:
@@ -104,7 +109,7 @@ def cmd_drop(args) -> None:
     else:
         result = _run(drop, params, args.height, args.bounces)
     title = f"A drop from {args.height * 100:g} cm, {args.bounces} bounces at most"
-    print(drop_table(result, title))
+    print(drop_table(to_host(result), title))
     if args.plot:
         _run(_plot_drop, params, args, traj)
 
@@ -380,6 +385,22 @@ def cmd_sweep(args) -> None:
         client.close()
 
 
+def cmd_cache(args) -> None:
+    from . import cache
+
+    if args.action == "clear":
+        removed = cache.clear()
+        print(f"removed {removed} cached programs from {cache.active_dir()}")
+        return
+    state = cache.info()
+    if state["path"] is None:
+        print(f"the compilation cache is off ({cache.ENV}=off, or no writable folder)")
+        return
+    print(f"compilation cache: {state['path']} (configured by {state['configured_by']})")
+    print(f"  {state['entries']} programs, {state['bytes'] / 1e6:.1f} MB")
+    print(f"  move it with {cache.ENV}=PATH, turn it off with {cache.ENV}=off")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="impactsim", description="Differentiable model of a wet impact."
@@ -461,6 +482,9 @@ def main(argv: list[str] | None = None) -> None:
     p_sweep.add_argument("--y", default="", help="dimension on the maps' y axis")
     p_sweep.add_argument("--no-plot", action="store_true", help="skip the maps")
     p_sweep.set_defaults(func=cmd_sweep)
+    p_cache = sub.add_parser("cache", help="the compilation cache: where, how big; clear it")
+    p_cache.add_argument("action", choices=("info", "clear"))
+    p_cache.set_defaults(func=cmd_cache)
     args = parser.parse_args(argv)
     args.func(args)
 

@@ -8,15 +8,31 @@ after capture; `return_map` is the same bounce from a given apex energy, so the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .flight import _check_method, fall, rise
+from . import aot
+from .flight import _check_method, _fall, _rise
 from .impact import ImpactResult, impact_masked, impact_with_segments
-from .params import Params, check_traced
+from .impact import _as_dict as _impact_as_dict
+from .impact import _from_dict as _impact_from_dict
+from .params import Params
+from .results import (
+    RESULTS,
+    array_module,
+    check_result,
+    code_of,
+    fail_where,
+    first_failure,
+    from_code,
+    is_concrete,
+    range_result,
+)
 
 
 class DropResult(eqx.Module):
@@ -33,6 +49,8 @@ class DropResult(eqx.Module):
     - `stuck`: impact n captured the grain (also True when an apex fell short of the film).
     - `loss_air_fall`, `loss_air_rise`: air drag work of the fall before impact n and of
       the rise after it [J].
+    - `result`: a `RESULTS` item, the first failure of any impact or flight of the drop
+      (`RESULTS.successful` if none).
     - `num_impacts`: how many impacts took place; `captured`: the drop ended in capture.
 
     After a capture, times stay at the capture.
@@ -46,14 +64,15 @@ class DropResult(eqx.Module):
     stuck: Bool[Array, "*batch bounces"]
     loss_air_fall: Float[Array, "*batch bounces"]
     loss_air_rise: Float[Array, "*batch bounces"]
+    result: RESULTS
 
     @property
     def num_impacts(self) -> Int[Array, "*batch"]:
-        return jnp.sum(self.happened, axis=-1)
+        return array_module(self.happened).sum(self.happened, axis=-1)
 
     @property
     def captured(self) -> Bool[Array, "*batch"]:
-        return jnp.any(self.stuck, axis=-1)
+        return array_module(self.stuck).any(self.stuck, axis=-1)
 
     @property
     def loss_per_bounce(self) -> dict[str, Float[Array, "*batch bounces"]]:
@@ -68,7 +87,8 @@ class DropResult(eqx.Module):
         lost = sum(self.loss_per_bounce.values())
         E_n, E_next = self.E[..., :-1], self.E[..., 1:]
         complete = self.happened & ~self.stuck
-        return jnp.where(complete, (E_n - E_next - lost) / jnp.where(E_n > 0, E_n, 1.0), 0.0)
+        xp = array_module(E_n)
+        return xp.where(complete, (E_n - E_next - lost) / xp.where(E_n > 0, E_n, 1.0), 0.0)
 
 
 class _Options(eqx.Module):
@@ -90,7 +110,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     height = apex - params.h_film
     falls = alive & (height > 0)
     flight = dict(method=opts.flight, max_steps=opts.max_steps)
-    down = fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
+    down = _fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
     v_in = jnp.where(falls, down.speed, v_spare)
     solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps)
     if opts.segments:
@@ -98,10 +118,14 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     else:
         hit, segments = impact_masked(params, v_in, ~falls, **solver), None
     bounced = falls & ~hit.stuck
-    up = rise(params, jnp.where(bounced, hit.v_out, v_spare), skip=~bounced, **flight)
+    up = _rise(params, jnp.where(bounced, hit.v_out, v_spare), skip=~bounced, **flight)
     next_apex = jnp.where(bounced, hit.s_end + up.height, 0.0)
     zero = jnp.zeros_like(apex)
     hit = jax.tree.map(lambda x: jnp.where(falls, x, jnp.zeros_like(x)), hit)
+    flights = RESULTS.where(bounced, up.result, RESULTS.successful)
+    result = first_failure(
+        RESULTS.where(falls, down.result, RESULTS.successful), hit.result, flights
+    )
     return dict(
         E_next=m * g * next_apex,
         apex=next_apex,
@@ -113,6 +137,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
         t_rise=jnp.where(bounced, up.duration, zero),
         loss_air_fall=jnp.where(falls, down.loss_air, zero),
         loss_air_rise=jnp.where(bounced, up.loss_air, zero),
+        result=code_of(result),
         segments=segments,
     )
 
@@ -157,9 +182,10 @@ def _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=F
 
 @eqx.filter_jit
 def _drop_jit(params: Params, H0, bounces: int, opts: _Options) -> DropResult:
-    H0 = check_traced(params, H0)
-    H0 = eqx.error_if(H0, ~(jnp.isfinite(H0) & (H0 > params.h_film)), "drop: H0 <= h_film")
-    v_spare = jnp.sqrt(2.0 * params.g * (H0 - params.h_film))
+    bad_height = ~(jnp.isfinite(H0) & (H0 > params.h_film))
+    inputs = fail_where(bad_height, RESULTS.below_film, range_result(params))
+    runs = inputs == RESULTS.successful  # bad inputs: every bounce is skipped
+    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(runs, H0 - params.h_film, 1.0))
 
     def step(carry, _):
         apex, alive, t = carry
@@ -169,10 +195,14 @@ def _drop_jit(params: Params, H0, bounces: int, opts: _Options) -> DropResult:
         out.update(t_impact=t_impact, t_apex=t_next)
         return (out["apex"], out["alive"], t_next), out
 
-    init = (H0, jnp.ones((), bool), jnp.zeros_like(H0))
+    init = (H0, runs, jnp.zeros_like(H0))
     _, seq = jax.lax.scan(step, init, None, length=bounces)
+    # the first failure in bounce order
+    codes = seq["result"]
+    first = jnp.argmax(codes != 0)
+    result = first_failure(inputs, from_code(codes[first]))
     m_g = params.m * params.g
-    result = DropResult(
+    drop_result = DropResult(
         E=jnp.concatenate([jnp.reshape(m_g * H0, (1,)), seq["E_next"]]),
         t_apex=jnp.concatenate([jnp.zeros((1,)), seq["t_apex"]]),
         t_impact=seq["t_impact"],
@@ -181,8 +211,9 @@ def _drop_jit(params: Params, H0, bounces: int, opts: _Options) -> DropResult:
         stuck=seq["stuck"],
         loss_air_fall=seq["loss_air_fall"],
         loss_air_rise=seq["loss_air_rise"],
+        result=result,
     )
-    return (result, seq["segments"]) if opts.segments else result
+    return (drop_result, seq["segments"]) if opts.segments else drop_result
 
 
 def drop(
@@ -194,6 +225,7 @@ def drop(
     atol: float = 1e-10,
     max_steps: int = 16384,
     flight: str = "auto",
+    throw: bool = True,
 ) -> DropResult:
     """Release the grain from rest at gap `H0` and let it bounce `bounces` times at most.
 
@@ -210,42 +242,87 @@ def drop(
       is also the step budget of integrated flights.
     - `flight`: `"auto"` (closed-form flights for Stokes drag, integrated for
       Schiller-Naumann), `"closed-form"` or `"integrated"`.
+    - `throw`: raise `SimulationError` if an impact or flight failed; with `False`, or
+      under a caller's `jit`/`vmap`, the failure is reported in `DropResult.result` only.
 
     **Returns:**
 
     A `DropResult`.
     """
-    return _drop_jit(*_prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight))
+    request = _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight)
+    if is_concrete(request[:2]):  # at top level: a program a later process can load
+        params, H0, bounces, opts = request
+        dynamic, static = eqx.partition(params, eqx.is_array)
+
+        def run(inputs):
+            return _drop_as_dict(
+                _drop_jit(eqx.combine(inputs[0], static), inputs[1], bounces, opts)
+            )
+
+        out = aot.call("drop", run, (dynamic, H0), static=(static, bounces, opts))
+        result = _drop_from_dict(out)
+    else:
+        result = _drop_jit(*request)
+    if throw:
+        check_result(result.result, "drop")
+    return result
+
+
+def _drop_as_dict(result: DropResult) -> dict:
+    """A `DropResult` as a flat dict of arrays (what an exported program returns), and back."""
+    out = {f"impacts.{k}": v for k, v in _impact_as_dict(result.impacts).items()}
+    for f in dataclasses.fields(result):
+        if f.name not in ("impacts", "result"):
+            out[f.name] = getattr(result, f.name)
+    out["result"] = code_of(result.result)
+    return out
+
+
+def _drop_from_dict(out: dict) -> DropResult:
+    impacts = {k.split(".", 1)[1]: v for k, v in out.items() if k.startswith("impacts.")}
+    rest = {k: v for k, v in out.items() if not k.startswith("impacts.") and k != "result"}
+    return DropResult(**rest, impacts=_impact_from_dict(impacts), result=from_code(out["result"]))
 
 
 _RETURN_MAP_CHUNK = 16  # concrete inputs go through in chunks of one shape: one compilation
 
 
-@eqx.filter_jit
-def _return_map_jit(params: Params, E_n, opts: _Options):
-    """E_{n+1} for a 1-D batch of apex energies (vmapped bounces)."""
-    E_n = check_traced(params, E_n)
+def bounce_from_energy(params: Params, E_n, opts: _Options):
+    """One bounce from an apex of energy `E_n` (a scalar): `(E_{n+1}, result code)`.
+
+    The return map's model, shared by `return_map` and the fits.
+    """
     apex = E_n / (params.m * params.g)
     falls = apex > params.h_film
     v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.h_film, 1.0))
+    inputs = fail_where(~(falls & jnp.isfinite(apex)), RESULTS.below_film, range_result(params))
+    alive = inputs == RESULTS.successful
+    out = _bounce(params, jnp.where(alive, apex, 1.0), alive, v_spare, opts)
+    return out["E_next"], code_of(first_failure(inputs, from_code(out["result"])))
 
-    def one(apex, v_spare):
-        return _bounce(params, apex, jnp.ones((), bool), v_spare, opts)["E_next"]
 
-    return jax.vmap(one)(apex, v_spare)
+@eqx.filter_jit
+def _return_map_jit(params: Params, E_n, opts: _Options):
+    """E_{n+1} and result codes for a 1-D batch of apex energies (vmapped bounces)."""
+    return jax.vmap(lambda e: bounce_from_energy(params, e, opts))(E_n)
 
 
 def _return_map_chunked(params: Params, E_n, opts: _Options):
+    """(E_next, codes) of the shape of E_n."""
     flat = jnp.ravel(E_n)
+    shape = jnp.shape(E_n)
     if isinstance(E_n, jax.core.Tracer):  # inside the caller's jit: one vmap
-        return jnp.reshape(_return_map_jit(params, flat, opts), jnp.shape(E_n))
+        E_next, codes = _return_map_jit(params, flat, opts)
+        return jnp.reshape(E_next, shape), jnp.reshape(codes, shape)
     n = flat.size
     padded = jnp.concatenate([flat, jnp.full((-n) % _RETURN_MAP_CHUNK, flat[-1])])
     chunks = [
         _return_map_jit(params, padded[i : i + _RETURN_MAP_CHUNK], opts)
         for i in range(0, padded.size, _RETURN_MAP_CHUNK)
     ]
-    return jnp.reshape(jnp.concatenate(chunks)[:n], jnp.shape(E_n))
+    E_next = jnp.concatenate([c[0] for c in chunks])[:n]
+    codes = jnp.concatenate([c[1] for c in chunks])[:n]
+    return jnp.reshape(E_next, shape), jnp.reshape(codes, shape)
 
 
 def return_map(
@@ -256,6 +333,7 @@ def return_map(
     atol: float = 1e-10,
     max_steps: int = 16384,
     flight: str = "auto",
+    throw: bool = True,
 ) -> Float[Array, "*batch"]:
     """The next apex energy E_{n+1} from an apex of energy `E_n` (0 where captured).
 
@@ -267,6 +345,9 @@ def return_map(
     - `params`: a `Params` with geometry `"sphere-plate"` and g > 0.
     - `E_n`: apex energies [J], each above m g h_film.
     - `rtol`, `atol`, `max_steps`, `flight`: as for `drop`.
+    - `throw`: raise `SimulationError` where a bounce failed. With `False`, or under a
+      caller's `jit` (where nothing can be raised), failed bounces are NaN, never a
+      number that looks like an answer.
     """
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
@@ -278,4 +359,7 @@ def return_map(
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
             _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
     opts = _check_options(params, rtol, atol, max_steps, flight)
-    return _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)
+    E_next, codes = _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)
+    if throw:
+        check_result(from_code(codes), "return_map")
+    return jnp.where(codes == 0, E_next, jnp.nan)

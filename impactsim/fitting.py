@@ -30,8 +30,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from .drop import _bounce, _check_drop_params, _check_options, _Options
+from . import aot
+from .drop import _check_drop_params, _check_options, _Options, bounce_from_energy
 from .params import FIELD_RANGES, Params
+from .results import is_concrete
 from .returnmap import ReturnMap
 
 FIELDS = tuple(FIELD_RANGES)  # every float field of Params, in declaration order
@@ -181,14 +183,15 @@ def _point_fields(z, arrays: _Arrays) -> dict:
 
 
 def _model(z, arrays: _Arrays, statics: dict, opts: _Options):
-    """E_{n+1} of every data point at free values z (0 where the model captures)."""
+    """E_{n+1} of every data point at free values z (0 where the model captures).
+
+    NaN where the simulation failed at this trial point (a spent step budget): the
+    Levenberg-Marquardt step is then rejected and shortened, as for any bad trial point.
+    """
 
     def one(fields, E_n):
-        params = Params(**fields, **statics)
-        apex = E_n / (params.m * params.g)
-        falls = apex > params.h_film
-        v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.h_film, 1.0))
-        return _bounce(params, apex, jnp.ones((), bool), v_spare, opts)["E_next"]
+        E_next, code = bounce_from_energy(Params(**fields, **statics), E_n, opts)
+        return jnp.where(code == 0, E_next, jnp.nan)
 
     return jax.vmap(one)(_point_fields(z, arrays), arrays.E_n)
 
@@ -211,10 +214,30 @@ class _Solution(eqx.Module):
     code: Int[Array, ""]  # 0 converged, 1 step budget spent, 2 non-finite, 3 other
 
 
-@eqx.filter_jit
-def _solve(residuals, z0, args, tol, max_steps: int):
+def _solve(residuals, z0, args, tol, max_steps: int) -> _Solution:
     """Levenberg-Marquardt on `residuals(z, args)` from z0; `tol` is traced (changing it
-    does not recompile), the residual function and `max_steps` are static."""
+    does not recompile), the residual function and `max_steps` are static.
+
+    `args` = (arrays, statics, options...): the arrays are inputs of the compiled solver,
+    the rest is static. Called with concrete values, the solver is an exported program
+    (`aot`), so a later process loads it instead of tracing the simulator's Jacobian.
+    """
+    arrays, rest = (args[0], args[1:]) if isinstance(args, tuple) and args else (args, ())
+    inputs = (jnp.asarray(z0), arrays, jnp.asarray(tol, jnp.float64))
+    if residuals is None or not is_concrete(inputs):
+        return _solve_jit(residuals, z0, args, tol, max_steps)
+
+    def run(inputs):
+        z0, arrays, tol = inputs
+        sol = _solve_jit(residuals, z0, (arrays, *rest), tol, max_steps)
+        return {f.name: getattr(sol, f.name) for f in dataclasses.fields(sol)}
+
+    name = f"{residuals.__module__}.{residuals.__qualname__}"
+    return _Solution(**aot.call("fit", run, inputs, static=(name, rest, max_steps)))
+
+
+@eqx.filter_jit
+def _solve_jit(residuals, z0, args, tol, max_steps: int):
     solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
     sol = optx.least_squares(
         residuals,

@@ -14,11 +14,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .autodiff import jacobian_jvp
 from .params import Params
 from .phases import FALL, RISE, Coefficients, run_phase
+from .results import RESULTS, check_result, fail_where
 
 Scalar = Float[Array, "*batch"]
 METHODS = ("auto", "closed-form", "integrated")
@@ -104,6 +106,7 @@ class FlightEnd(eqx.Module):
     - `duration` [s].
     - `loss_air`: the work done by air drag [J].
     - `num_steps`: solver steps (0 for the closed form).
+    - `result`: a `RESULTS` item (`successful` unless the flight failed).
     """
 
     height: Scalar
@@ -111,6 +114,7 @@ class FlightEnd(eqx.Module):
     duration: Scalar
     loss_air: Scalar
     num_steps: Int[Array, "*batch"]
+    result: RESULTS
 
 
 def _check_method(params: Params, method: str, name: str = "method") -> str:
@@ -144,7 +148,7 @@ def _integrated(integrate, params: Params, x, skip):
             loss_air=end.losses[3],
             duration=end.duration,
             num_steps=end.num_steps.astype(jnp.float64),  # (their derivatives are zero)
-            ok=end.ok.astype(jnp.float64),
+            ok=(end.result == RESULTS.successful).astype(jnp.float64),
         )
 
     out = jacobian_jvp(floats)((dynamic, jnp.asarray(x, jnp.float64), skip.astype(jnp.float64)))
@@ -152,22 +156,56 @@ def _integrated(integrate, params: Params, x, skip):
     return out, steps, (out.pop("ok") > 0.5) | skip
 
 
-def _checked(x, ok, message):
-    return eqx.error_if(x, ~ok, message)
-
-
 # A fine grain at terminal speed is stiff for Dopri8 (724 steps for a 5 um grain's fall,
 # ~13 for 50 um): `max_steps` bounds it, and the flight raises past it.
 _TOLERANCES = dict(rtol=1e-10, atol=1e-10)
 
 
-def _positive(x, what: str):
-    """x, with a run-time error where it is not > 0 (a flight without gravity never turns)."""
-    return eqx.error_if(x, ~(x > 0), f"{what} must be > 0")
+def _check_gravity(params: Params, what: str) -> RESULTS:
+    """A flight without gravity never turns: raise for a concrete g <= 0; for a traced one,
+    `RESULTS.no_gravity` (checked inside the program)."""
+    g = params.g
+    if not isinstance(g, jax.core.Tracer):
+        if np.any(np.asarray(g) <= 0):
+            raise ValueError(f"{what}: gravity g = {np.asarray(g)!r} must be > 0")
+        return RESULTS.successful
+    return RESULTS.where(jnp.all(g > 0), RESULTS.successful, RESULTS.no_gravity)
+
+
+def rise(
+    params: Params,
+    v0: ArrayLike,
+    *,
+    method: str = "auto",
+    skip: ArrayLike = False,
+    max_steps: int = 4096,
+    throw: bool = True,
+) -> FlightEnd:
+    """Rise from speed `v0` > 0 (upwards) to the apex, under gravity and air drag.
+
+    Closed form (Stokes): t = (v0 / g) ln(1 + u) / u and h = (v0^2 / g) (u - ln(1 + u)) / u^2,
+    with u = k v0 / g.
+
+    **Arguments:**
+
+    - `params`: a `Params` (sphere on a plate, g > 0).
+    - `v0`: launch speed [m/s].
+    - `method`: `"auto"` (closed form for Stokes drag, integrated otherwise),
+      `"closed-form"` or `"integrated"`.
+    - `skip`: integrated only: end before the first step (a masked batch member).
+    - `max_steps`: integrated only: the step budget.
+    - `throw`: raise `SimulationError` if the flight failed (else see `FlightEnd.result`).
+    """
+    method = _check_method(params, method)
+    _check_gravity(params, "rise")
+    end = _rise(params, v0, method=method, skip=skip, max_steps=max_steps)
+    if throw:
+        check_result(end.result, "rise")
+    return end
 
 
 @eqx.filter_jit
-def rise(
+def _rise(
     params: Params,
     v0: ArrayLike,
     *,
@@ -190,7 +228,8 @@ def rise(
     - `max_steps`: integrated only: the step budget (the flight raises past it).
     """
     method = _check_method(params, method)
-    g, m = _positive(params.g, "rise: gravity g"), params.m
+    gravity = _check_gravity(params, "rise")
+    g, m = params.g, params.m
     if method == "closed-form":
         u = drag_rate(params) * v0 / g
         duration = v0 / g * _log1p_over(u)
@@ -201,7 +240,8 @@ def rise(
             jnp.abs(u) < _SERIES_BELOW, lost_fraction, 0.5 - _log1p_remainder(u)
         )
         loss = m * v0**2 * lost_fraction
-        return FlightEnd(height, jnp.zeros_like(height), duration, loss, jnp.zeros((), jnp.int32))
+        steps = jnp.zeros((), jnp.int32)
+        return FlightEnd(height, jnp.zeros_like(height), duration, loss, steps, gravity)
 
     def integrate(params, v0, skip):
         coef, L = Coefficients.for_flight(params), v0**2 / (2 * params.g)
@@ -209,8 +249,9 @@ def rise(
         return run_phase(RISE, 0.0 * v0, v0, coef, L, v0, 0.0 * v0, skip, **solver)
 
     end, steps, ok = _integrated(integrate, params, v0, skip)
-    height = _checked(end["s"], ok, "rise: the apex was not reached within the step budget")
-    return FlightEnd(height, 0.0 * height, end["duration"], end["loss_air"], steps)
+    result = fail_where(~ok, RESULTS.flight_max_steps, gravity)
+    height = end["s"]
+    return FlightEnd(height, 0.0 * height, end["duration"], end["loss_air"], steps, result)
 
 
 def _fall_time(k, g, H):
@@ -232,7 +273,6 @@ def _fall_time(k, g, H):
     return t - r / jax.lax.stop_gradient(slope)
 
 
-@eqx.filter_jit
 def fall(
     params: Params,
     H: ArrayLike,
@@ -240,6 +280,7 @@ def fall(
     method: str = "auto",
     skip: ArrayLike = False,
     max_steps: int = 4096,
+    throw: bool = True,
 ) -> FlightEnd:
     """Fall from rest through a height `H` > 0, under gravity and air drag.
 
@@ -249,11 +290,29 @@ def fall(
     **Arguments:**
 
     - `params`: a `Params` (sphere on a plate, g > 0).
-    - `H`: the height to fall [m].
-    - `method`, `skip`, `max_steps`: as for `rise`.
+    - `H`: the height to fall [m] (the closed form also takes 0: no fall).
+    - `method`, `skip`, `max_steps`, `throw`: as for `rise`.
     """
     method = _check_method(params, method)
-    g, m = _positive(params.g, "fall: gravity g"), params.m
+    _check_gravity(params, "fall")
+    end = _fall(params, H, method=method, skip=skip, max_steps=max_steps)
+    if throw:
+        check_result(end.result, "fall")
+    return end
+
+
+@eqx.filter_jit
+def _fall(
+    params: Params,
+    H: ArrayLike,
+    *,
+    method: str = "auto",
+    skip: ArrayLike = False,
+    max_steps: int = 4096,
+) -> FlightEnd:
+    method = _check_method(params, method)
+    gravity = _check_gravity(params, "fall")
+    g, m = params.g, params.m
     if method == "closed-form":
         k = drag_rate(params)
         falls = H > 0
@@ -261,14 +320,17 @@ def fall(
         duration = jnp.where(falls, _fall_time(k, g, H_safe), 0.0)
         speed = g * duration * phi1(k * duration)
         loss = m * g * H - 0.5 * m * speed**2
-        return FlightEnd(H + 0.0 * speed, speed, duration, loss, jnp.zeros((), jnp.int32))
+        steps = jnp.zeros((), jnp.int32)
+        return FlightEnd(H + 0.0 * speed, speed, duration, loss, steps, gravity)
 
     def integrate(params, H, skip):
         coef, V = Coefficients.for_flight(params), jnp.sqrt(2 * params.g * H)
         solver = dict(max_steps=max_steps, **_TOLERANCES)
         return run_phase(FALL, H, 0.0 * H, coef, H, V, 0.0 * H, skip, **solver)
 
-    H = eqx.error_if(H, ~(H > 0) & ~jnp.asarray(skip, bool), "fall: H must be > 0")
-    end, steps, ok = _integrated(integrate, params, H, skip)
-    speed = _checked(-end["v"], ok, "fall: the plate was not reached within the step budget")
-    return FlightEnd(H + 0.0 * speed, speed, end["duration"], end["loss_air"], steps)
+    no_height = ~(H > 0) & ~jnp.asarray(skip, bool)
+    result = fail_where(no_height, RESULTS.invalid_height, gravity)
+    end, steps, ok = _integrated(integrate, params, H, skip | no_height)
+    result = fail_where(~ok, RESULTS.flight_max_steps, result)
+    speed = -end["v"]
+    return FlightEnd(H + 0.0 * speed, speed, end["duration"], end["loss_air"], steps, result)

@@ -8,6 +8,7 @@ step, so a captured batch member costs no more than a bouncing one.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -16,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from . import forces
+from . import aot, forces
 from .autodiff import jacobian_jvp
-from .params import Params, check_traced
+from .params import Params
 from .phases import (
     APPROACH,
     BACKENDS,
@@ -29,6 +30,17 @@ from .phases import (
     Coefficients,
     PhaseEnd,
     run_phase,
+)
+from .results import (
+    RESULTS,
+    array_module,
+    check_result,
+    code_of,
+    fail_where,
+    first_failure,
+    from_code,
+    is_concrete,
+    range_result,
 )
 
 # The phases in the order of `impact_with_segments` (the coast is inactive without the clamp).
@@ -53,6 +65,8 @@ class ImpactResult(eqx.Module):
     - `s_end`: gap at rupture (s_c; 0 when dry) or where the grain was caught [m].
     - `stuck`: captured (by the film, on the plate or by the bridge).
     - `num_steps`: solver steps taken, all phases together.
+    - `result`: a `RESULTS` item, `RESULTS.successful` unless the impact failed (then the
+      other fields are meaningless); one per batch member.
     """
 
     v_in: Float[Array, "*batch"]
@@ -68,6 +82,7 @@ class ImpactResult(eqx.Module):
     s_end: Float[Array, "*batch"]
     stuck: Bool[Array, "*batch"]
     num_steps: Int[Array, "*batch"]
+    result: RESULTS
 
     @property
     def loss_total(self) -> Float[Array, "*batch"]:
@@ -76,13 +91,15 @@ class ImpactResult(eqx.Module):
     @property
     def ledger_residual(self) -> Float[Array, "*batch"]:
         """(E_in - E_out - sum of losses) / E_in: zero up to solver tolerance."""
-        E_in = jnp.where(self.E_in > 0, self.E_in, 1.0)  # 0 for masked drop entries
+        xp = array_module(self.E_in)
+        E_in = xp.where(self.E_in > 0, self.E_in, 1.0)  # 0 for masked drop entries
         return (self.E_in - self.E_out - self.loss_total) / E_in
 
     @property
     def eps_eff(self) -> Float[Array, "*batch"]:
         """Effective restitution v_out / v_in."""
-        return self.v_out / jnp.where(self.v_in > 0, self.v_in, 1.0)
+        xp = array_module(self.v_in)
+        return self.v_out / xp.where(self.v_in > 0, self.v_in, 1.0)
 
     def losses(self) -> dict[str, Float[Array, "*batch"]]:
         return {name: getattr(self, f"loss_{name}") for name in CHANNELS}
@@ -107,6 +124,7 @@ def _impact_floats(
     (time, s, v), units and duration of every phase, in the order of `SEGMENT_PHASES` (what
     `trajectory` needs to sample positions inside it).
     """
+    masked = jnp.asarray(masked, bool)
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
@@ -218,10 +236,6 @@ def _impact_floats(
     if coast is not None:
         t_contact = t_contact + jnp.where(in_coast, coast.duration, 0.0)
 
-    # Every phase that ran must have ended on an event, not on a step or time budget.
-    ran_ok = jnp.stack(
-        [(~active) | p.ok for p, active in phases],
-    )
     out = dict(
         v_out=jnp.where(stuck, 0.0, v_end),
         E_in=E_in,
@@ -236,18 +250,13 @@ def _impact_floats(
         stuck=stuck.astype(jnp.float64),
         num_steps=steps.astype(jnp.float64),
     )
-    out["v_out"] = eqx.error_if(
-        out["v_out"],
-        ~jnp.all(ran_ok),
-        "impact: a phase did not end on an event within max_steps (raise max_steps, or "
-        "check for a grain that never reaches the plate or the rupture distance)",
+    # Every phase that ran must have ended on an event, not on a step or time budget.
+    result = first_failure(
+        *(RESULTS.where(active, p.result, RESULTS.successful) for p, active in phases)
     )
     finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
-    out["v_out"] = eqx.error_if(
-        out["v_out"],
-        ~finite,
-        "impact: non-finite result (please report this parameter set)",
-    )
+    result = fail_where(~finite & ~masked, RESULTS.nonfinite, result)
+    out["result"] = code_of(result).astype(jnp.float64)  # a float output, like `stuck`
     if not segments:
         return out
     t_touch = jnp.where(has_film, approach.duration, 0.0)
@@ -279,8 +288,26 @@ def _result(v_in, out: dict) -> ImpactResult:
         v_in=v_in,
         stuck=out.pop("stuck") > 0.5,
         num_steps=jnp.round(out.pop("num_steps")).astype(jnp.int32),
+        result=from_code(jnp.round(out.pop("result"))),
         **out,
     )
+
+
+def _as_dict(hit: ImpactResult) -> dict:
+    """The fields of an `ImpactResult` as arrays (`result` as its code), and back."""
+    out = {f.name: getattr(hit, f.name) for f in dataclasses.fields(hit)}
+    out["result"] = code_of(hit.result)
+    return out
+
+
+def _from_dict(out: dict) -> ImpactResult:
+    return ImpactResult(**{**out, "result": from_code(out["result"])})
+
+
+def _input_result(params: Params, v_in) -> RESULTS:
+    """What is wrong with the inputs, checked inside the program (for traced inputs)."""
+    bad_speed = ~(jnp.isfinite(v_in) & (v_in > 0))
+    return fail_where(bad_speed, RESULTS.invalid_speed, range_result(params))
 
 
 def impact_with_segments(
@@ -292,20 +319,21 @@ def impact_with_segments(
     For sampling positions inside an impact (`trajectory`): traceable, but without the
     custom JVP of `impact`, so use `impact` for derivatives.
     """
+    inputs = _input_result(params, v_in)
+    masked = masked | (inputs != RESULTS.successful)  # bad inputs: run nothing
     out, seg = _impact_floats(
         params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked
     )
-    return _result(v_in, out), seg
+    hit = _result(v_in, out)
+    return eqx.tree_at(lambda r: r.result, hit, first_failure(inputs, hit.result)), seg
 
 
 @eqx.filter_jit
 def _impact_jit(
     params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str, masked=False
 ):
-    v_in = check_traced(params, v_in)
-    v_in = eqx.error_if(
-        v_in, ~(jnp.isfinite(v_in) & (v_in > 0)), "impact: v_in must be finite and > 0"
-    )
+    inputs = _input_result(params, v_in)
+    masked = masked | (inputs != RESULTS.successful)  # bad inputs: run nothing
     dynamic, static = eqx.partition(params, eqx.is_array)
 
     def floats(x):
@@ -315,7 +343,8 @@ def _impact_jit(
         return _impact_floats(p, v, rtol, atol, max_steps, backend, masked=masked > 0.5)
 
     masked = jnp.asarray(masked, jnp.float64)
-    return _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
+    hit = _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
+    return eqx.tree_at(lambda r: r.result, hit, first_failure(inputs, hit.result))
 
 
 def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
@@ -341,6 +370,7 @@ def impact(
     atol: float = 1e-10,
     max_steps: int = 16384,
     backend: str = "rk",
+    throw: bool = True,
 ) -> ImpactResult:
     """Simulate one impact of speed `v_in` onto the wetted plate (or a second grain).
 
@@ -361,6 +391,9 @@ def impact(
       member needs.
     - `backend`: `"rk"`, the fused Dopri8 integrator (fast under `vmap`), or `"diffrax"`,
       the same phases through `diffrax.diffeqsolve` (a second integrator to check against).
+    - `throw`: raise `SimulationError` if the impact failed (a step budget spent, a
+      non-finite result). With `False`, or under a caller's `jit`/`vmap` (where nothing
+      can be raised), the failure is reported in `ImpactResult.result` only.
 
     **Returns:**
 
@@ -379,4 +412,18 @@ def impact(
     check_solver_options(rtol, atol, max_steps)
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    return _impact_jit(params, jnp.asarray(v_in, jnp.float64), rtol, atol, max_steps, backend)
+    v_in = jnp.asarray(v_in, jnp.float64)
+    options = (rtol, atol, max_steps, backend)
+    if is_concrete((params, v_in)):  # at top level: a program a later process can load
+        dynamic, static = eqx.partition(params, eqx.is_array)
+
+        def run(inputs):
+            hit = _impact_jit(eqx.combine(inputs[0], static), inputs[1], *options)
+            return _as_dict(hit)
+
+        result = _from_dict(aot.call("impact", run, (dynamic, v_in), static=(static, options)))
+    else:
+        result = _impact_jit(params, v_in, *options)
+    if throw:
+        check_result(result.result, "impact")
+    return result

@@ -35,6 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from .results import RESULTS
+
 _TABLEAU = diffrax.Dopri8.tableau
 _A = [np.asarray(a, dtype=np.float64) for a in _TABLEAU.a_lower]
 _B = np.asarray(_TABLEAU.b_sol, dtype=np.float64)
@@ -47,6 +49,13 @@ _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 
 
+# The stages as one matrix: row i combines k_0 .. k_13 into the argument of stage i + 1.
+_STAGE_MATRIX = np.zeros((len(_A), len(_A) + 1))
+for _i, _row in enumerate(_A):
+    _STAGE_MATRIX[_i, : len(_row)] = _row
+del _i, _row
+
+
 def _combine(coefficients, ks):
     total = None
     for c, k in zip(coefficients, ks):
@@ -55,16 +64,38 @@ def _combine(coefficients, ks):
     return total
 
 
-def _stages(rhs, y, h, k0, args):
+def _stages_unrolled(rhs, y, h, k0, args):
     ks = [k0]
     for a_row in _A:
         ks.append(rhs(y + h * _combine(a_row, ks), args))
-    return ks  # FSAL: the last stage is evaluated at y1 itself
+    return jnp.stack(ks)
 
 
-def rk_step(rhs, y, h, k0, args):
+def _stages_looped(rhs, y, h, k0, args):
+    matrix = jnp.asarray(_STAGE_MATRIX, y.dtype)
+    ks = jnp.zeros((matrix.shape[1],) + y.shape, y.dtype).at[0].set(k0)
+
+    def stage(i, ks):
+        return ks.at[i + 1].set(rhs(y + h * (matrix[i] @ ks), args))
+
+    return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
+
+
+def _stages(rhs, y, h, k0, args, looped=False):
+    """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
+
+    `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
+    of 13 (trace, lowering and XLA compile shrink), but ~5x slower per step under `vmap`
+    (the loop blocks XLA's fusion). So the hot loop unrolls them, and the steps taken
+    once per phase (event location) loop.
+    """
+    return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
+
+
+def rk_step(rhs, y, h, k0, args, looped=False):
     """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
-    ks = _stages(rhs, y, h, k0, args)
+    ks = _stages(rhs, y, h, k0, args, looped)
+    # elementwise sums, not a matrix product: under vmap a small dot is several times slower
     y1 = y + h * _combine(_B, ks)
     err = h * _combine(_B_ERR, ks)
     return y1, err, ks[-1]
@@ -77,7 +108,7 @@ def _dense_output(y, h, ks, theta):
     only finds the event time to start Newton.
     """
     weights = jnp.stack([jnp.polyval(jnp.asarray(c), theta) for c in _DENSE]) * theta
-    return y + h * jnp.tensordot(weights, jnp.stack(ks), axes=1)
+    return y + h * jnp.tensordot(weights, ks, axes=1)
 
 
 def _crossed(old, new, up: bool):
@@ -106,7 +137,8 @@ def integrate_to_event(
     max_steps: int,
     h0: float = 1e-3,
     t_max: float = 1e6,
-) -> tuple[Float[Array, ""], Float[Array, " n"], list[Bool[Array, ""]], Int[Array, ""], Bool]:
+    looped: bool = False,
+) -> tuple[Float[Array, ""], Float[Array, " n"], list[Bool[Array, ""]], Int[Array, ""], RESULTS]:
     """Integrate y' = rhs(y) from t = 0 until one of `conditions` crosses zero.
 
     **Arguments:**
@@ -118,11 +150,14 @@ def integrate_to_event(
     - `skip`: end before the first step (a masked batch member).
     - `rtol`, `atol`: tolerances of the RMS error norm; `max_steps`: accepted plus
       rejected steps allowed; `h0`: first trial step; `t_max`: time budget.
+    - `looped`: the stages of every step in a `fori_loop` (see `_stages`): a much smaller
+      program, for integrations whose run time does not matter (one scalar problem).
 
     **Returns:**
 
-    `(t, y, fired, num_steps, ok)`: event time and state, one flag per condition, steps
-    taken, and whether an event (or `skip`) ended the integration.
+    `(t, y, fired, num_steps, result)`: event time and state, one flag per condition, steps
+    taken, and `RESULTS.successful` where an event (or `skip`) ended the integration,
+    `max_steps_reached` or `time_budget_reached` where a budget did.
     """
 
     skip = jnp.asarray(skip, bool)
@@ -137,7 +172,7 @@ def integrate_to_event(
     def body_fn(carry):
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
         h = jax.lax.stop_gradient(h)
-        y1, err, k1 = rk_step(rhs, y, h, k, args)
+        y1, err, k1 = rk_step(rhs, y, h, k, args, looped)
         scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
         error = jnp.sqrt(jnp.mean((err / scale) ** 2))
         error = jnp.where(jnp.isfinite(error), error, jnp.inf)
@@ -184,7 +219,7 @@ def integrate_to_event(
     # --- locate the event inside the step [t, t + h] ---------------------------------
     index = jnp.argmax(fired)
     g_start, g_stop = g[index], g_end[index]
-    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args))
+    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args, looped=True))
 
     def interpolated_value(theta):
         return values(_dense_output(y, h, ks, theta))[index]
@@ -215,7 +250,7 @@ def integrate_to_event(
     # derivative, which the step map's matches to its local error (~rtol); it comes free
     # (FSAL: the step's last stage is f at its end), where a JVP of the step would cost two
     # more steps. The error of the linear move is ~ correction^2 ~ 1e-14.
-    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args)
+    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=True)
     dy_dtheta = h * k_theta
     g_theta, dg_dtheta = jax.jvp(lambda z: values(z)[index], (y_theta,), (dy_dtheta,))
     dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))
@@ -225,7 +260,12 @@ def integrate_to_event(
     y_final = jnp.where(hit, y_theta + correction * dy_dtheta, y)
     t_final = t + jnp.where(hit, (theta + correction) * h, 0.0)
     fired_flags = [hit & (index == i) for i in range(n_events)]
-    return t_final, y_final, fired_flags, steps, done
+    result = RESULTS.where(
+        done,
+        RESULTS.successful,
+        RESULTS.where(steps >= max_steps, RESULTS.max_steps_reached, RESULTS.time_budget_reached),
+    )
+    return t_final, y_final, fired_flags, steps, result
 
 
 def _illinois(fn, g_lo, g_hi, active):

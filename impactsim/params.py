@@ -134,7 +134,7 @@ class Params(eqx.Module):
         for name in FIELD_RANGES:
             value = getattr(self, name)
             if not _is_concrete(value):
-                continue  # traced: checked at run time by `impact` (see `check_traced`)
+                continue  # traced: checked inside the program (`results.range_result`)
             arr = np.asarray(value)
             ok = in_range(name, arr)
             if not np.all(ok):
@@ -229,20 +229,3 @@ class Params(eqx.Module):
     def v0_visc(self) -> Float[Array, "*batch"]:
         """Viscous velocity scale 6 pi eta Rs^2 / ms [m/s]."""
         return 6.0 * jnp.pi * self.eta * self.Rs**2 / self.ms
-
-
-def check_traced(params: Params, x):
-    """Attach run-time range checks of every field to `x` (for traced `Params`).
-
-    Concrete `Params` are checked on construction; under `jit` a `Params` built from traced
-    values is checked here instead, raising an error at run time that names the field.
-    """
-    for name, value in params.float_fields().items():
-        if _is_concrete(value):
-            continue
-        x = eqx.error_if(
-            x,
-            jnp.any(~in_range(name, value)),
-            f"Params.{name} is outside its allowed range {describe_range(name)}",
-        )
-    return x

@@ -19,6 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 from . import forces
 from .integrator import integrate_to_event
 from .params import Params
+from .results import RESULTS
 from .root_finding import EventBisection
 
 Scalar = Float[Array, ""]
@@ -164,7 +165,7 @@ class PhaseEnd(eqx.Module):
     duration: Scalar
     fired: tuple[Bool[Array, ""], ...]  # which event ended it, in the order given
     num_steps: Int[Array, ""]
-    ok: Bool[Array, ""]  # an event (or the skip flag) ended it, not t1 or max_steps
+    result: RESULTS  # successful: an event (or the skip flag) ended it, not t1 or max_steps
 
 
 # An event condition maps (s, v, coefficients, scales) to a float whose zero is the event.
@@ -287,7 +288,13 @@ def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, ma
     )
     fired = list(sol.event_mask[: len(conditions)])
     ok = (sol.result == diffrax.RESULTS.event_occurred) & jnp.any(jnp.stack(sol.event_mask))
-    return sol.ts[-1], sol.ys[-1], fired, sol.stats["num_steps"], ok
+    budget = RESULTS.where(
+        sol.result == diffrax.RESULTS.max_steps_reached,
+        RESULTS.max_steps_reached,
+        RESULTS.time_budget_reached,
+    )
+    result = RESULTS.where(ok, RESULTS.successful, budget)
+    return sol.ts[-1], sol.ys[-1], fired, sol.stats["num_steps"], result
 
 
 def run_phase(
@@ -305,6 +312,7 @@ def run_phase(
     max_steps: int,
     backend: str = "rk",
     t1: float = 1e6,
+    looped: bool = False,
 ) -> PhaseEnd:
     """Integrate `phase` from gap `s0` and speed `v0` until one of its events fires.
 
@@ -319,6 +327,7 @@ def run_phase(
     - `rtol`, `atol`: solver tolerances on the scaled state.
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
     - `backend`: `"rk"` (the fused integrator) or `"diffrax"` (`diffeqsolve`).
+    - `looped`: `"rk"` only: the Runge-Kutta stages in a loop (a small program, slower).
     """
     scales = Scales.of(L, V, coef.ms)
     zero = jnp.zeros_like(s0)
@@ -328,16 +337,17 @@ def run_phase(
     args = (coef, scales, v_floor)
     problem = (field, y0, args, conditions, phase.directions, skip)
     if backend == "rk":
-        t, y, fired, steps, ok = integrate_to_event(
+        t, y, fired, steps, result = integrate_to_event(
             *problem,
             rtol=rtol,
             atol=atol,
             max_steps=max_steps,
             h0=phase.h0,
             t_max=t1,  # sigma >= t: a budget in t is one in sigma
+            looped=looped,
         )
     elif backend == "diffrax":
-        t, y, fired, steps, ok = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
+        t, y, fired, steps, result = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
     else:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     return PhaseEnd(
@@ -347,7 +357,7 @@ def run_phase(
         duration=(t if phase.clock is None else phase.clock.time(t, y[-1])) * L / V,
         fired=tuple(fired),
         num_steps=steps,
-        ok=ok,
+        result=result,
     )
 
 

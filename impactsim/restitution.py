@@ -6,17 +6,14 @@ eps(alpha) therefore does not depend on the impact speed. With the clamp (the co
 only push) the impact ends when the total force x^(1/4) (x^(5/4) + alpha x') reaches zero;
 without it, when the overlap closes. `alpha_from_eps` inverts eps(alpha) by Newton's method
 and is differentiated by the implicit function theorem, not through the iterations.
+eps(alpha) is computed by the impact's own contact phase (`phases.run_phase`).
 """
 
 from __future__ import annotations
 
-import diffrax
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 from jaxtyping import Array, Float
-
-from .forces import safe_power
 
 EPS_TOL = 1e-12  # Newton stops once |eps(alpha) - eps| falls below this
 _MAX_NEWTON = 40
@@ -28,26 +25,14 @@ def alpha_closed_form(eps: Float[Array, "*batch"]) -> Float[Array, "*batch"]:
     return jnp.sqrt(5.0) * log_eps / jnp.sqrt(log_eps**2 + jnp.pi**2)
 
 
-def _scale_free_field(t, y, alpha):
-    x, u = y[0], y[1]
-    xp = jnp.maximum(x, 0.0)
-    return jnp.stack([u, -safe_power(xp, 1.5) - alpha * safe_power(xp, 0.25) * u])
-
-
-def _release(t, y, args, **kwargs):
-    # total force / x^(1/4), continued smoothly through x = 0 so the root is well posed
-    x, u = y[0], y[1]
-    return x * safe_power(jnp.abs(x), 0.25) + args * u
-
-
-def _overlap(t, y, args, **kwargs):
-    return y[0]
-
-
 def restitution_of_alpha(
     alpha: Float[Array, ""], clamp: bool = True, rtol: float = 1e-13
 ) -> Float[Array, ""]:
     """Restitution of the scale-free Hertz dashpot with damping constant `alpha`.
+
+    The impact's own contact phase, in units where mass, stiffness and the speed at touch
+    are 1 (the same fused integrator, clock and event location), so the program holds no
+    general-purpose solver (and no host callback) beside the impact's.
 
     **Arguments:**
 
@@ -56,29 +41,24 @@ def restitution_of_alpha(
       overlap closes (False).
     - `rtol`: solver tolerance (the problem is O(1) in every variable).
     """
+    # phases -> params -> restitution: imported here, where the contact phase is needed
+    from .phases import CONTACT_CLAMPED, CONTACT_UNCLAMPED, Coefficients, run_phase
+    from .results import RESULTS
+
     alpha = jnp.asarray(alpha, jnp.float64)
-    event = diffrax.Event(
-        _release if clamp else _overlap,
-        root_finder=optx.Newton(rtol=1e-14, atol=1e-14),
-        direction=False,
-    )
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_scale_free_field),
-        diffrax.Dopri8(),
-        t0=0.0,
-        t1=200.0,
-        dt0=None,
-        y0=jnp.array([0.0, 1.0]),
-        args=alpha,
-        event=event,
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol),
-        adjoint=diffrax.ForwardMode(),
-        max_steps=4096,
-        throw=False,
-    )
-    eps = -sol.ys[-1, 1]
+    one, zero = jnp.ones_like(alpha), jnp.zeros_like(alpha)
+    unit = Coefficients(
+        ms=one, weight=zero, k=one, c_damp=alpha, F0=zero, Rb=one, Vw=one, s_c=zero,
+        eta=zero, Rs=one, delta=one, R=one, eta_air=zero, rho_air=zero, drag="stokes",
+    )  # fmt: skip
+    phase = CONTACT_CLAMPED if clamp else CONTACT_UNCLAMPED
+    end = run_phase(
+        phase, zero, -one, unit, one, one, zero, jnp.zeros((), bool),
+        rtol=rtol, atol=rtol, max_steps=4096, t1=200.0, looped=True,
+    )  # fmt: skip
     # Without the clamp an overdamped contact (alpha >= sqrt 5) never lets go: no event.
-    return jnp.where(sol.event_mask, eps, jnp.nan)
+    let_go = (end.result == RESULTS.successful) & end.fired[0]
+    return jnp.where(let_go, end.v, jnp.nan)
 
 
 def _eps_and_slope(alpha, clamp):

@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .drop import _check_drop_params, drop
 from .impact import CHANNELS, check_solver_options, impact
 from .params import FIELD_RANGES, Params, describe_range, in_range
+from .results import RESULTS, code_of, message_of
 
 # what a sweep can compute, with units (attributes of the Dataset's variables)
 IMPACT_SWEEP_OUTPUTS = {
@@ -54,6 +55,7 @@ IMPACT_SWEEP_OUTPUTS = {
     "dominant": "",
     "num_steps": "",
     "ledger_residual": "",
+    "result": "",
 }
 DROP_SWEEP_OUTPUTS = {
     "E": "J",
@@ -62,6 +64,7 @@ DROP_SWEEP_OUTPUTS = {
     "captured": "",
     **{f"loss_{c}": "J" for c in CHANNELS},
     "dominant": "",
+    "result": "",
 }
 LOSSES = tuple(f"loss_{c}" for c in CHANNELS)
 DEFAULT_IMPACT_OUTPUTS = ("v_out", "eps_eff", *LOSSES, "t_contact", "stuck", "dominant")
@@ -216,6 +219,8 @@ def make_spec(
     bad = [o for o in outputs if o not in table]
     if bad or not outputs:
         raise ValueError(f"unknown {mode} sweep output(s) {bad}; choose from {tuple(table)}")
+    if "result" not in outputs:  # every sweep keeps which points failed, and why
+        outputs = (*outputs, "result")
     if mode == "drop":
         _check_drop_params(params)  # geometry and g
         if "g" in values and np.any(values["g"] <= 0):
@@ -256,6 +261,7 @@ def _impact_outputs(result) -> dict:
     out["loss_total"] = result.loss_total
     out["ledger_residual"] = result.ledger_residual
     out["dominant"] = jnp.argmax(losses).astype(jnp.int8)
+    out["result"] = code_of(result.result).astype(jnp.int8)
     return out
 
 
@@ -265,6 +271,7 @@ def _drop_outputs(result) -> dict:
     out = dict(E=result.E, t_apex=result.t_apex, num_impacts=result.num_impacts)
     out["captured"] = result.captured
     out["dominant"] = jnp.argmax(jnp.stack(list(losses.values()))).astype(jnp.int8)
+    out["result"] = code_of(result.result).astype(jnp.int8)
     return out | losses
 
 
@@ -279,10 +286,13 @@ def _program(spec_key: tuple, size: int, devices: tuple):
         fields = {**base, **{k: v for k, v in swept.items() if k in FIELD_RANGES}}
         params = Params(**fields, **options)
         if mode == "impact":
-            result = impact(params, swept["v_in"], rtol=rtol, atol=atol, max_steps=max_steps)
+            result = impact(
+                params, swept["v_in"], rtol=rtol, atol=atol, max_steps=max_steps, throw=False
+            )
             out = _impact_outputs(result)
         else:
-            result = drop(params, swept["H0"], bounces, rtol=rtol, atol=atol, max_steps=max_steps)
+            solver = dict(rtol=rtol, atol=atol, max_steps=max_steps, throw=False)
+            result = drop(params, swept["H0"], bounces, **solver)
             out = _drop_outputs(result)
         return {name: out[name] for name in outputs}
 
@@ -340,18 +350,42 @@ def compute_block(spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
     }
 
 
-def _check_finite(spec: SweepSpec, index: int, block: dict) -> None:
-    """Nothing silently NaN: a non-finite output names its grid point."""
+def _point(spec: SweepSpec, index: int, where: tuple) -> dict:
     region = spec.region(index)
+    return {
+        dim: float(grid[r][i]) for dim, grid, r, i in zip(spec.names, spec.values, region, where)
+    }
+
+
+def _check_finite(spec: SweepSpec, index: int, block: dict) -> list[tuple[dict, str]]:
+    """Nothing silently NaN: a non-finite output at a point that did not fail raises,
+    naming the point. Returns the block's failed points with their messages (a failed
+    point's outputs are meaningless, and its `result` says why)."""
+    codes = block["result"]
+    ok = codes == 0
     for name, value in block.items():
-        bad = ~np.isfinite(value) if np.issubdtype(value.dtype, np.floating) else None
-        if bad is not None and bad.any():
+        if not np.issubdtype(value.dtype, np.floating):
+            continue
+        bad = ~np.isfinite(value) & ok.reshape(ok.shape + (1,) * (value.ndim - ok.ndim))
+        if bad.any():
             where = np.unravel_index(np.flatnonzero(bad.reshape(-1))[0], value.shape)
-            point = {
-                dim: float(grid[r][i])
-                for dim, grid, r, i in zip(spec.names, spec.values, region, where)
-            }
-            raise FloatingPointError(f"sweep: {name} is not finite at {point}")
+            raise FloatingPointError(f"sweep: {name} is not finite at {_point(spec, index, where)}")
+    return [
+        (_point(spec, index, where), message_of(codes[where])) for where in zip(*np.nonzero(~ok))
+    ]
+
+
+def _warn_failed(failed: list[tuple[dict, str]], size: int) -> None:
+    if not failed:
+        return
+    shown = "; ".join(f"{point}: {message}" for point, message in failed[:3])
+    more = f" (and {len(failed) - 3} more)" if len(failed) > 3 else ""
+    warnings.warn(
+        f"sweep: {len(failed)} of {size} points failed, see the 'result' variable "
+        f"(impactsim.RESULTS codes): {shown}{more}",
+        RuntimeWarning,
+        stacklevel=3,
+    )
 
 
 # --- the Dataset and the Zarr store -------------------------------------------------------
@@ -389,6 +423,11 @@ def _template(spec: SweepSpec, lazy: bool):
                 "flag_values": list(range(len(CHANNELS))),
                 "flag_meanings": " ".join(CHANNELS),
             }
+        if name == "result":
+            attrs |= {
+                "flag_values": list(range(len(RESULTS))),
+                "flag_meanings": " ".join(RESULTS._name_to_item),
+            }
         data[name] = xr.Variable(dims, values, attrs)
     done = np.zeros(spec.num_blocks, np.int8)
     data[_DONE] = xr.Variable(
@@ -415,7 +454,7 @@ def _template(spec: SweepSpec, lazy: bool):
 def _dtype(name):
     if name in ("stuck", "captured"):
         return np.bool_, False
-    if name in ("dominant",):
+    if name in ("dominant", "result"):
         return np.int8, -1
     if name in ("num_steps", "num_impacts"):
         return np.int64, -1
@@ -432,6 +471,7 @@ def _long(name: str) -> str:
         "dominant": "loss channel with the largest loss",
         "E": "apex energy",
         "ledger_residual": "(E_in - E_out - losses) / E_in",
+        "result": "impactsim.RESULTS code (0: successful)",
     }.get(name, name.replace("_", " "))
 
 
@@ -589,8 +629,10 @@ def sweep(
     todo = [i for i in range(spec.num_blocks) if not done[i]]
     bar = _Progress(spec, len(todo), progress)
 
+    failed = []
+
     def store(index, block):
-        _check_finite(spec, index, block)
+        failed.extend(_check_finite(spec, index, block))
         if group is not None:
             _write_block(group, spec, index, block)
         else:
@@ -617,4 +659,5 @@ def sweep(
             result = xr.open_zarr(os.fspath(out))
     result = result.drop_vars(_DONE)
     result.attrs |= {"computed_blocks": len(todo), "resumed_blocks": int(done.sum())}
+    _warn_failed(failed, spec.size)
     return result

@@ -20,6 +20,7 @@ from .flight import _check_method, fall, stokes_path
 from .impact import SEGMENT_PHASES
 from .params import Params
 from .phases import Coefficients, Scales, _scaled_field, flight_law
+from .results import check_result
 
 # Segment kinds, as stored per frame in `Trajectory.segment`.
 SEGMENTS = ("rest", "flight", "approach", "contact", "coast", "withdrawal", "captured")
@@ -131,6 +132,7 @@ def trajectory(
         raise ValueError(f"t0 = {t0!r} must be finite")
     request = _prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, flight, segments=True)
     result, seg = _drop_jit(*request)
+    check_result(result.result, "trajectory")
     method = _check_method(params, flight)
     m, g = float(params.m), float(params.g)
     coef_flight = Coefficients.for_flight(params)

@@ -38,6 +38,7 @@ from .fitting import (
 )
 from .flight import stokes_path
 from .params import FIELD_RANGES, Params
+from .results import RESULTS
 from .tracking import _check_record, fit_flights, noise_estimate
 
 FRAME_BUCKET = 64  # fitted frames are padded to a multiple of this (one compilation)
@@ -102,6 +103,8 @@ def _track_residuals(z, args):
     t0 = pick(arrays.nuisance_entry[1], arrays.nuisance_base[1])
     result = _drop_jit(params, H0, bounces, opts)
     model = _flight_frames(params, result, H0, arrays.t - t0)
+    # a failed simulation at this trial point: NaN residuals, so the step is rejected
+    model = jnp.where(result.result == RESULTS.successful, model, jnp.nan)
     prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
     return jnp.concatenate([arrays.weight * (model - arrays.s), prior])
 
