@@ -1,0 +1,126 @@
+"""Programs that a new process loads instead of tracing: `jax.export`, kept on disk.
+
+JAX's persistent cache (see `cache`) spares a new process the XLA compilation, but not the
+Python tracing and lowering that come before it: seconds for an impact, most of the time a
+CLI call or a fit waits once the cache is warm. So the public entry points, when called at
+top level with concrete inputs, run their program through `call`: the first process exports
+it (`jax.export`: the lowered StableHLO, serialized) next to the compilation cache; a later
+process deserializes it, which takes milliseconds, and the compilation is a cache hit.
+
+An exported program is keyed by a hash of impactsim's own source files, the jax and jaxlib
+versions, the entry point, its static options, and the structure, shapes and dtypes of its
+inputs: it is reused only for the same program. Under a caller's `jit`, `vmap` or autodiff
+the entry points trace as usual (nothing here is involved), so derivatives are unaffected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import re
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jaxlib
+import numpy as np
+
+from . import cache
+
+_SOURCE_HASH: str | None = None
+_LOADED: dict[str, tuple[Callable, list] | None] = {}  # key -> (compiled call, output names)
+
+
+def _source_hash() -> str:
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        digest = hashlib.sha256()
+        for path in sorted(Path(__file__).parent.glob("*.py")):
+            digest.update(path.name.encode())
+            digest.update(path.read_bytes())
+        digest.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__}".encode())
+        digest.update(jax.default_backend().encode())
+        _SOURCE_HASH = digest.hexdigest()
+    return _SOURCE_HASH
+
+
+def _folder() -> Path | None:
+    root = cache.active_dir()
+    if root is None or os.environ.get("IMPACTSIM_AOT", "").lower() in ("off", "0"):
+        return None
+    return root / "exported"
+
+
+def key_of(name: str, static, leaves, treedef) -> str:
+    """The key of a program: source, versions, entry point, statics, input structure."""
+    avals = [(np.shape(x), str(np.result_type(x))) for x in leaves]
+    text = repr((_source_hash(), name, static, str(treedef), avals))
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def call(name: str, fn: Callable, inputs, static=()):
+    """`fn(inputs)` through an exported program, loaded from disk when a previous process
+    made it. `inputs`: a pytree of concrete arrays; `fn` must return a flat dict of arrays
+    (its structure is stored with the program); `static`: everything else `fn` depends on
+    (a deterministic repr: options, static fields)."""
+    leaves, treedef = jax.tree.flatten(inputs)
+    leaves = [np.asarray(x) for x in leaves]
+    folder = _folder()
+    if folder is None:
+        return fn(inputs)
+    key = key_of(name, static, leaves, treedef)
+    if key not in _LOADED:
+        try:
+            _LOADED[key] = _load_or_export(folder / key, fn, leaves, treedef)
+        except Exception as error:  # noqa: BLE001 - never fail a call for want of a cache
+            message = f"impactsim: running {name} without an exported program ({error})"
+            warnings.warn(message, stacklevel=3)
+            _LOADED[key] = None
+    if _LOADED[key] is None:
+        return fn(inputs)
+    compiled, names = _LOADED[key]
+    return dict(zip(names, compiled(*leaves)))
+
+
+def _export(jitted, specs):
+    """`jax.export` of `jitted`. A program with LAPACK calls (the fit's QR solves) is
+    refused for want of a cross-version guarantee; these programs are only ever loaded by
+    the same jaxlib (its version is in the key), so those checks are lifted, by name."""
+    try:
+        return jax.export.export(jitted)(*specs)
+    except ValueError as error:
+        targets = sorted(set(re.findall(r"custom_call @(\w+)", str(error))))
+        if not targets:
+            raise
+    checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+    return jax.export.export(jitted, disabled_checks=checks)(*specs)
+
+
+def _load_or_export(path: Path, fn, leaves, treedef):
+    try:
+        blob = path.read_bytes()
+        serialized, names = pickle.loads(blob)
+        exported = jax.export.deserialize(bytearray(serialized))
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError):
+        out_box = []
+
+        def flat(*args):
+            out = fn(jax.tree.unflatten(treedef, args))
+            if not (isinstance(out, dict) and all(isinstance(k, str) for k in out)):
+                raise TypeError("an exported program returns a dict of arrays")
+            out_box.append(sorted(out))
+            return [out[k] for k in sorted(out)]
+
+        specs = [jax.ShapeDtypeStruct(np.shape(x), np.result_type(x)) for x in leaves]
+        exported = _export(jax.jit(flat), specs)
+        names = out_box[-1]
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_bytes(pickle.dumps((exported.serialize(), names)))
+            tmp.replace(path)  # atomic: a concurrent reader sees all of it or nothing
+        except OSError:
+            pass  # a read-only cache: the program still runs, it is just not kept
+    return jax.jit(exported.call), names
