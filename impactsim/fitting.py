@@ -27,7 +27,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from . import aot
@@ -222,14 +221,15 @@ def _solve(residuals, z0, args, tol, max_steps: int) -> _Solution:
     the rest is static. Called with concrete values, the solver is an exported program
     (`aot`), so a later process loads it instead of tracing the simulator's Jacobian.
     """
-    arrays, rest = (args[0], args[1:]) if isinstance(args, tuple) and args else (args, ())
+    packed = isinstance(args, tuple) and len(args) > 0
+    arrays, rest = (args[0], args[1:]) if packed else (args, None)
     inputs = (jnp.asarray(z0), arrays, jnp.asarray(tol, jnp.float64))
-    if residuals is None or not is_concrete(inputs):
+    if not is_concrete(inputs):
         return _solve_jit(residuals, z0, args, tol, max_steps)
 
     def run(inputs):
         z0, arrays, tol = inputs
-        sol = _solve_jit(residuals, z0, (arrays, *rest), tol, max_steps)
+        sol = _solve_jit(residuals, z0, (arrays, *rest) if packed else arrays, tol, max_steps)
         return {f.name: getattr(sol, f.name) for f in dataclasses.fields(sol)}
 
     name = f"{residuals.__module__}.{residuals.__qualname__}"
@@ -238,6 +238,8 @@ def _solve(residuals, z0, args, tol, max_steps: int) -> _Solution:
 
 @eqx.filter_jit
 def _solve_jit(residuals, z0, args, tol, max_steps: int):
+    import optimistix as optx  # at trace time only: a process that loads the fit skips it
+
     solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
     sol = optx.least_squares(
         residuals,

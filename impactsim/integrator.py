@@ -29,7 +29,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import diffrax
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,23 +38,34 @@ from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from .results import RESULTS
 
-_TABLEAU = diffrax.Dopri8.tableau
-_A = [np.asarray(a, dtype=np.float64) for a in _TABLEAU.a_lower]
-_B = np.asarray(_TABLEAU.b_sol, dtype=np.float64)
-_B_ERR = np.asarray(_TABLEAU.b_error, dtype=np.float64)
-# Bogacki-Shampine dense output, as diffrax ships it: (14 stages, 6 polynomial coefficients)
-_DENSE = np.asarray(diffrax.Dopri8.interpolation_cls.eval_coeffs, dtype=np.float64)
+class _Tableau:
+    """diffrax's Dopri8 tableau as numpy arrays, read on first use: importing diffrax costs
+    a new process ~1 s, which a process that loads its programs (`aot`) never needs."""
+
+    def __init__(self):
+        import diffrax
+
+        tableau = diffrax.Dopri8.tableau
+        self.A = [np.asarray(a, dtype=np.float64) for a in tableau.a_lower]
+        self.B = np.asarray(tableau.b_sol, dtype=np.float64)
+        self.B_ERR = np.asarray(tableau.b_error, dtype=np.float64)
+        # Bogacki-Shampine dense output, as diffrax ships it: (14 stages, 6 coefficients)
+        self.DENSE = np.asarray(diffrax.Dopri8.interpolation_cls.eval_coeffs, dtype=np.float64)
+        # the stages as one matrix: row i combines k_0 .. k_13 into stage i + 1's argument
+        self.STAGE_MATRIX = np.zeros((len(self.A), len(self.A) + 1))
+        for i, row in enumerate(self.A):
+            self.STAGE_MATRIX[i, : len(row)] = row
+
+
+@functools.cache
+def _tableau() -> _Tableau:
+    return _Tableau()
+
+
 _ORDER = 8
 _SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
 _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
-
-
-# The stages as one matrix: row i combines k_0 .. k_13 into the argument of stage i + 1.
-_STAGE_MATRIX = np.zeros((len(_A), len(_A) + 1))
-for _i, _row in enumerate(_A):
-    _STAGE_MATRIX[_i, : len(_row)] = _row
-del _i, _row
 
 
 def _combine(coefficients, ks):
@@ -66,13 +78,13 @@ def _combine(coefficients, ks):
 
 def _stages_unrolled(rhs, y, h, k0, args):
     ks = [k0]
-    for a_row in _A:
+    for a_row in _tableau().A:
         ks.append(rhs(y + h * _combine(a_row, ks), args))
     return jnp.stack(ks)
 
 
 def _stages_looped(rhs, y, h, k0, args):
-    matrix = jnp.asarray(_STAGE_MATRIX, y.dtype)
+    matrix = jnp.asarray(_tableau().STAGE_MATRIX, y.dtype)
     ks = jnp.zeros((matrix.shape[1],) + y.shape, y.dtype).at[0].set(k0)
 
     def stage(i, ks):
@@ -96,8 +108,8 @@ def rk_step(rhs, y, h, k0, args, looped=False):
     """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
     ks = _stages(rhs, y, h, k0, args, looped)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
-    y1 = y + h * _combine(_B, ks)
-    err = h * _combine(_B_ERR, ks)
+    y1 = y + h * _combine(_tableau().B, ks)
+    err = h * _combine(_tableau().B_ERR, ks)
     return y1, err, ks[-1]
 
 
@@ -107,7 +119,7 @@ def _dense_output(y, h, ks, theta):
     About h^6 accurate (rtol 1e-10 steps: ~1e-7), against h^9 for the step map, so it
     only finds the event time to start Newton.
     """
-    weights = jnp.stack([jnp.polyval(jnp.asarray(c), theta) for c in _DENSE]) * theta
+    weights = jnp.stack([jnp.polyval(jnp.asarray(c), theta) for c in _tableau().DENSE]) * theta
     return y + h * jnp.tensordot(weights, ks, axes=1)
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
@@ -20,7 +19,6 @@ from . import forces
 from .integrator import integrate_to_event
 from .params import Params
 from .results import RESULTS
-from .root_finding import EventBisection
 
 Scalar = Float[Array, ""]
 
@@ -266,6 +264,9 @@ BACKENDS = ("rk", "diffrax")
 
 def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
     """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
+    import diffrax  # only this backend needs it (importing it costs a new process ~1 s)
+
+    
     event = diffrax.Event(
         tuple(lambda t, y, args, c=c, **kw: c(y, args[0]) for c in conditions)
         + (lambda t, y, args, **kw: args[1],),

@@ -83,7 +83,9 @@ def _newton_alpha(eps, clamp):
         return alpha_new, residual, it + 1
 
     alpha, residual, it = jax.lax.while_loop(cond, body, (alpha0, jnp.inf, 0))
-    return alpha, residual
+    # eps = 1 is the undamped contact, exactly (the integrator's ~1e-14 energy error would
+    # otherwise leave alpha at ~1e-14)
+    return jnp.where(eps == 1.0, 0.0, alpha), residual
 
 
 @jax.custom_jvp

@@ -63,6 +63,7 @@ def _coverage(truth, fits, names):
         assert abs(np.mean(z)) < 0.5, (name, np.mean(z))  # no bias beyond a half error bar
 
 
+@pytest.mark.slow
 def test_water_coverage_of_eps_and_vt(clean_maps):
     """delta fixed (water does not identify it): eps and Vt within 1 sigma ~68% of seeds."""
     start = WATER.replace(eps=0.75, Vt=0.15)
@@ -74,6 +75,7 @@ def test_water_coverage_of_eps_and_vt(clean_maps):
     assert all(f.converged for f in fits)
 
 
+@pytest.mark.slow
 def test_oil_coverage_of_all_three(clean_maps):
     """All three free in the oil, with the bridge volume measured independently (a prior
     whose mean scatters like a measurement): each within 1 sigma ~68% of seeds."""

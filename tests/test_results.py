@@ -80,13 +80,14 @@ def test_throw_raises_the_message_of_the_enumeration():
 
 
 def test_traced_inputs_out_of_range_are_results():
-    bad_eps = jax.jit(lambda eps: im.impact(P.replace(eps=eps), 0.6, throw=False).result)
-    assert bad_eps(1.5) == RESULTS.eps_out_of_range
-    assert bad_eps(0.8) == RESULTS.successful
+    # one program each: the checks of traced inputs are data, not recompilations
+    checked = jax.jit(lambda eps, v: im.impact(P.replace(eps=eps), v, throw=False).result)
+    assert checked(1.5, 0.6) == RESULTS.eps_out_of_range
+    assert checked(0.8, -1.0) == RESULTS.invalid_speed
+    assert checked(1.5, -1.0) == RESULTS.eps_out_of_range  # the parameters come first
+    assert checked(0.8, 0.6) == RESULTS.successful
     with pytest.raises(SimulationError, match=r"Params.eps is outside its allowed range \(0, 1\]"):
-        check_result(bad_eps(1.5))
-    bad_speed = jax.jit(lambda v: im.impact(P, v, throw=False).result)
-    assert bad_speed(-1.0) == RESULTS.invalid_speed
+        check_result(checked(1.5, 0.6))
     below = jax.jit(lambda H: im.drop(P.replace(h_film=1e-3), H, 2, throw=False).result)
     assert below(5e-4) == RESULTS.below_film
     assert below(2e-2) == RESULTS.successful

@@ -196,6 +196,22 @@ def test_four_forced_devices_equal_one(reference):
 DASK_GRID = {"Vt": np.linspace(0.0, 0.5, 12), "v_in": np.linspace(0.03, 1.5, 128)}
 
 
+def _slow_blocks():
+    """On a worker: every block takes at least 0.5 s (a block loaded from the compilation
+    cache takes milliseconds, and the kill below needs blocks still in flight)."""
+    import time
+
+    import impactsim.sweeps as module
+
+    original = module.compute_block
+
+    def slow(spec, index):
+        time.sleep(0.5)
+        return original(spec, index)
+
+    module.compute_block = slow  # tasks name the function; workers resolve it here
+
+
 @pytest.mark.skipif(distributed is None, reason="dask.distributed not installed")
 def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
     params = im.Params()
@@ -215,6 +231,7 @@ def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
             np.testing.assert_array_equal(on_dask[name].values, local[name].values)
 
         pids = client.run(os.getpid)
+        client.run(_slow_blocks)
         killed = {}
 
         def kill_a_busy_worker(index):

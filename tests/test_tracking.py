@@ -221,6 +221,7 @@ def _noisy_records(params, seeds, start_at_release):
     return t, clean + sigma * rng.standard_normal(t.shape), apex, float(params.m * params.g)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start_at_release", [False, True], ids=["rest-first", "at-release"])
 def test_noisy_coverage_and_bias(start_at_release):
     seeds = 250

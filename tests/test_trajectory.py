@@ -109,6 +109,7 @@ def test_trajectory_rejects_bad_input():
         trajectory(im.Params(), 0.02, BOUNCES, t0=float("inf"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [5e-6, 10e-6])
 def test_apex_energies_cover_the_simulated_drop(paper_camera, noise):
     """SYNTHETIC records: the paper drop at 491.3 frames/s plus Gaussian position noise.
