@@ -27,9 +27,8 @@ accept-reject alternation that otherwise costs a few steps per phase.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-
 import functools
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +36,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from .results import RESULTS
+
 
 class _Tableau:
     """diffrax's Dopri8 tableau as numpy arrays, read on first use: importing diffrax costs

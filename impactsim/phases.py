@@ -266,7 +266,8 @@ def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, ma
     """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
     import diffrax  # only this backend needs it (importing it costs a new process ~1 s)
 
-    
+    from .root_finding import EventBisection
+
     event = diffrax.Event(
         tuple(lambda t, y, args, c=c, **kw: c(y, args[0]) for c in conditions)
         + (lambda t, y, args, **kw: args[1],),

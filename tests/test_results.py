@@ -30,9 +30,7 @@ def test_no_host_callback_in_impact_drop_fit_and_sweep_programs():
     _no_callback(jax.jit(lambda H: im.drop(P, H, 2)).lower(0.02))
     E = np.array([8e-7, 6e-7, 4e-7])
     data = im.ReturnMap(E_n=E, E_next=0.6 * E)
-    problem = fitting._build_problem(
-        data, P, ("eps",), None, None, 1e-10, 1e-10, 16384, 1e-8, 200
-    )
+    problem = fitting._build_problem(data, P, ("eps",), None, None, 1e-10, 1e-10, 16384, 1e-8, 200)
     arrays, _ = problem.arrays()
     args = (arrays, problem.statics, problem.opts)
     z0 = jnp.asarray(problem.z_start({"eps": 0.8}))
