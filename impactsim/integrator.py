@@ -88,7 +88,8 @@ def _stages_looped(rhs, y, h, k0, args):
     ks = jnp.zeros((matrix.shape[1],) + y.shape, y.dtype).at[0].set(k0)
 
     def stage(i, ks):
-        return ks.at[i + 1].set(rhs(y + h * (matrix[i] @ ks), args))
+        combined = jnp.sum(matrix[i].reshape((-1,) + (1,) * y.ndim) * ks, axis=0)
+        return ks.at[i + 1].set(rhs(y + h * combined, args))
 
     return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
 
@@ -97,9 +98,10 @@ def _stages(rhs, y, h, k0, args, looped=False):
     """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
 
     `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
-    of 13 (trace, lowering and XLA compile shrink), but ~5x slower per step under `vmap`
-    (the loop blocks XLA's fusion). So the hot loop unrolls them, and the steps taken
-    once per phase (event location) loop.
+    of 13 (trace, lowering and XLA compile shrink), but several times slower per step
+    under `vmap` (the loop blocks XLA's fusion). Even the two steps of event location,
+    taken once per phase, cost an impact batch 20-50 % more run time looped (measured:
+    benchmarks/README.md), so only scalar problems whose run time does not matter loop.
     """
     return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
 
@@ -231,7 +233,7 @@ def integrate_to_event(
     # --- locate the event inside the step [t, t + h] ---------------------------------
     index = jnp.argmax(fired)
     g_start, g_stop = g[index], g_end[index]
-    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args, looped=True))
+    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args, looped=looped))
 
     def interpolated_value(theta):
         return values(_dense_output(y, h, ks, theta))[index]
@@ -262,7 +264,7 @@ def integrate_to_event(
     # derivative, which the step map's matches to its local error (~rtol); it comes free
     # (FSAL: the step's last stage is f at its end), where a JVP of the step would cost two
     # more steps. The error of the linear move is ~ correction^2 ~ 1e-14.
-    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=True)
+    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
     dy_dtheta = h * k_theta
     g_theta, dg_dtheta = jax.jvp(lambda z: values(z)[index], (y_theta,), (dy_dtheta,))
     dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))

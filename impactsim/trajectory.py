@@ -8,7 +8,6 @@ Stokes closed form (flights) or by integrating that segment's own force law from
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -56,6 +55,8 @@ _CHUNK = 64  # frames per sampler call (a fixed shape: one compilation)
 @eqx.filter_jit
 def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts):
     """(s, v) of law `_LAWS[law_index]` at times `ts` >= 0 (sorted) from (s0, v0)."""
+    import diffrax  # at trace time only (importing it costs a new process ~0.6 s)
+
     scales = Scales.of(L, V, coef.ms)
     fields = [_scaled_field(law) for law in _LAWS]
     scaled_ts = ts / (L / V)
