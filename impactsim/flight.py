@@ -172,6 +172,16 @@ def _check_gravity(params: Params, what: str) -> RESULTS:
     return RESULTS.where(jnp.all(g > 0), RESULTS.successful, RESULTS.no_gravity)
 
 
+def _flight(name: str, solve, params: Params, x, method, skip, max_steps, throw) -> FlightEnd:
+    """A flight with its options checked on the host, raised from its result if `throw`."""
+    method = _check_method(params, method)
+    _check_gravity(params, name)
+    end = solve(params, x, method=method, skip=skip, max_steps=max_steps)
+    if throw:
+        check_result(end.result, name)
+    return end
+
+
 def rise(
     params: Params,
     v0: ArrayLike,
@@ -196,12 +206,7 @@ def rise(
     - `max_steps`: integrated only: the step budget.
     - `throw`: raise `SimulationError` if the flight failed (else see `FlightEnd.result`).
     """
-    method = _check_method(params, method)
-    _check_gravity(params, "rise")
-    end = _rise(params, v0, method=method, skip=skip, max_steps=max_steps)
-    if throw:
-        check_result(end.result, "rise")
-    return end
+    return _flight("rise", _rise, params, v0, method, skip, max_steps, throw)
 
 
 @eqx.filter_jit
@@ -213,20 +218,7 @@ def _rise(
     skip: ArrayLike = False,
     max_steps: int = 4096,
 ) -> FlightEnd:
-    """Rise from speed `v0` > 0 (upwards) to the apex, under gravity and air drag.
-
-    Closed form (Stokes): t = (v0 / g) ln(1 + u) / u and h = (v0^2 / g) (u - ln(1 + u)) / u^2,
-    with u = k v0 / g.
-
-    **Arguments:**
-
-    - `params`: a `Params` (sphere on a plate, g > 0).
-    - `v0`: launch speed [m/s].
-    - `method`: `"auto"` (closed form for Stokes drag, integrated otherwise),
-      `"closed-form"` or `"integrated"`.
-    - `skip`: integrated only: end before the first step (a masked batch member).
-    - `max_steps`: integrated only: the step budget (the flight raises past it).
-    """
+    """`rise` inside the program: the failure, if any, in `FlightEnd.result`."""
     method = _check_method(params, method)
     gravity = _check_gravity(params, "rise")
     g, m = params.g, params.m
@@ -293,12 +285,7 @@ def fall(
     - `H`: the height to fall [m] (the closed form also takes 0: no fall).
     - `method`, `skip`, `max_steps`, `throw`: as for `rise`.
     """
-    method = _check_method(params, method)
-    _check_gravity(params, "fall")
-    end = _fall(params, H, method=method, skip=skip, max_steps=max_steps)
-    if throw:
-        check_result(end.result, "fall")
-    return end
+    return _flight("fall", _fall, params, H, method, skip, max_steps, throw)
 
 
 @eqx.filter_jit
