@@ -1,4 +1,4 @@
-"""One wet impact, phase by phase (physics.md section 3), with its energy ledger.
+"""One wet impact, phase by phase, with its energy ledger.
 
 approach (film, no bridge) -> contact (Hertz + dashpot, bridge pull F0) -> coast (after the
 clamp releases, still in overlap) -> withdrawal (Willett bridge + lubrication) -> rupture.
@@ -45,7 +45,7 @@ from .results import (
 
 # The phases in the order of `impact_with_segments` (the coast is inactive without the clamp).
 SEGMENT_PHASES = (APPROACH, CONTACT_CLAMPED, COAST, WITHDRAWAL)
-V_FLOOR = 1e-6  # capture speed, relative to v_in (physics.md section 3)
+V_FLOOR = 1e-6  # capture speed, relative to v_in
 CHANNELS = ("dry", "cap", "visc", "air")
 
 
@@ -124,7 +124,8 @@ def _impact_floats(
     (time, s, v), units and duration of every phase, in the order of `SEGMENT_PHASES` (what
     `trajectory` needs to sample positions inside it).
     """
-    masked = jnp.asarray(masked, bool)
+    inputs = _input_result(params, v_in)
+    masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
@@ -252,7 +253,7 @@ def _impact_floats(
     )
     # Every phase that ran must have ended on an event, not on a step or time budget.
     result = first_failure(
-        *(RESULTS.where(active, p.result, RESULTS.successful) for p, active in phases)
+        inputs, *(RESULTS.where(active, p.result, RESULTS.successful) for p, active in phases)
     )
     finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
     result = fail_where(~finite & ~masked, RESULTS.nonfinite, result)
@@ -319,21 +320,16 @@ def impact_with_segments(
     For sampling positions inside an impact (`trajectory`): traceable, but without the
     custom JVP of `impact`, so use `impact` for derivatives.
     """
-    inputs = _input_result(params, v_in)
-    masked = masked | (inputs != RESULTS.successful)  # bad inputs: run nothing
     out, seg = _impact_floats(
         params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked
     )
-    hit = _result(v_in, out)
-    return eqx.tree_at(lambda r: r.result, hit, first_failure(inputs, hit.result)), seg
+    return _result(v_in, out), seg
 
 
 @eqx.filter_jit
 def _impact_jit(
     params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str, masked=False
 ):
-    inputs = _input_result(params, v_in)
-    masked = masked | (inputs != RESULTS.successful)  # bad inputs: run nothing
     dynamic, static = eqx.partition(params, eqx.is_array)
 
     def floats(x):
@@ -343,8 +339,7 @@ def _impact_jit(
         return _impact_floats(p, v, rtol, atol, max_steps, backend, masked=masked > 0.5)
 
     masked = jnp.asarray(masked, jnp.float64)
-    hit = _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
-    return eqx.tree_at(lambda r: r.result, hit, first_failure(inputs, hit.result))
+    return _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
 
 
 def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:

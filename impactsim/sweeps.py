@@ -361,8 +361,7 @@ def _check_finite(spec: SweepSpec, index: int, block: dict) -> list[tuple[dict, 
     """Nothing silently NaN: a non-finite output at a point that did not fail raises,
     naming the point. Returns the block's failed points with their messages (a failed
     point's outputs are meaningless, and its `result` says why)."""
-    any_output = next(iter(block.values()))
-    codes = block.get("result", np.zeros(np.shape(any_output)[: len(spec.names)], np.int8))
+    codes = block["result"]
     ok = codes == 0
     for name, value in block.items():
         if not np.issubdtype(value.dtype, np.floating):

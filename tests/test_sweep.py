@@ -104,7 +104,7 @@ def test_bad_requests_fail_clearly():
 
 
 def test_nothing_silently_nan():
-    block = {"v_out": np.array([[0.5, np.nan]])}
+    block = {"v_out": np.array([[0.5, np.nan]]), "result": np.zeros((1, 2), np.int8)}
     spec = make_spec(PARAMS, {"Vt": [0.1], "v_in": [0.4, 0.6]}, chunk=CHUNK)
     with pytest.raises(
         FloatingPointError, match=r"v_out is not finite at \{'Vt': 0.1, 'v_in': 0.6"
