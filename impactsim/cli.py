@@ -58,16 +58,16 @@ def cmd_reproduce(args) -> None:
     H0 = args.height
     v_drop = math.sqrt(2 * float(params.g) * H0)
     print("impactsim: the paper's experiment (Fingerle & Herminghaus), 1 mm glass bead on")
-    print("wet glass, Vt = 0.25, eps = 0.82 (physics.md defaults)\n")
+    print("wet glass, Vt = 0.25, eps = 0.82 (the package's defaults)\n")
     one = to_host(_run(impact, params, 0.6))
-    print(channel_table(one, "1. One impact at 0.6 m/s (physics.md section 8)"))
+    print(channel_table(one, "1. One impact at 0.6 m/s, the paper's example"))
     print()
     title = (
         f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
         f"{v_drop:.4f} m/s)"
     )
     print(drop_table(to_host(_run(drop, params, H0, args.bounces)), title))
-    print("\nClosed forms (physics.md section 5) for these parameters:")
+    print("\nClosed forms (impactsim.closed_forms) for these parameters:")
     rows = [
         ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
         ("  the paper's printed form", closed_forms.capillary_loss_paper(params)),

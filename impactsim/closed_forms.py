@@ -1,4 +1,4 @@
-"""Closed forms of the loss channels (physics.md section 5): the integrator's test oracles.
+"""Closed forms of the loss channels: the integrator's test oracles.
 
 Also the paper's own printed forms, so that users can see where they differ (section 8).
 """

@@ -1,4 +1,4 @@
-"""A drop, bounce after bounce, and the return map E_{n+1}(E_n) (physics.md section 4).
+"""A drop, bounce after bounce, and the return map E_{n+1}(E_n).
 
 One bounce: fall from the apex to where liquid is first felt (s = h_film), impact, rise from
 rupture (s = s_c) to the next apex. The bounce energy is the mechanical energy at the apex,

@@ -5,7 +5,7 @@ or several at once (shared and per-set parameters, Gaussian priors), with Levenb
 (optimistix) on forward-mode Jacobians of the differentiable `return_map`. Standard errors and
 correlations come from the Jacobian at the optimum; `FitResult.profile` gives chi^2 profiles
 and likelihood-ratio intervals for parameters that the curvature describes badly (delta with
-water, physics.md section 7).
+water).
 
 Free parameters are fitted in unconstrained coordinates z: p = exp(z) for fields bounded
 below by 0 (Vt, delta, eta, ...), p = hi sigmoid(z) for fields in (0, hi) (eps in (0, 1),

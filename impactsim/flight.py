@@ -1,4 +1,4 @@
-"""Free flights between impacts: gravity and air drag, no liquid (physics.md section 4).
+"""Free flights between impacts: gravity and air drag, no liquid.
 
 With Stokes drag, m dv/dt = -m g - b v, the flight has a closed form in the drag rate
 k = b / m (`stokes_path`, `rise`, `fall`); with Schiller-Naumann drag it is integrated by the

@@ -1,4 +1,4 @@
-"""Force laws, one per channel (physics.md section 2), as small pure functions.
+"""Force laws, one per channel, as small pure functions.
 
 Sign convention: a positive force pushes the sphere away from the plate; `s` is the gap
 (s < 0: overlap xi = -s) and `v = ds/dt`. The dissipated power of a force F is -F v.

@@ -1,4 +1,5 @@
-"""The parameters of one wet impact (physics.md section 1), and what follows from them."""
+"""The parameters of one wet impact, and what follows from them (Fingerle & Herminghaus,
+arXiv:0708.2597, give the model)."""
 
 from __future__ import annotations
 
@@ -163,7 +164,7 @@ class Params(eqx.Module):
         """The float fields by name, in declaration order."""
         return {name: getattr(self, name) for name in FIELD_RANGES}
 
-    # --- derived quantities (physics.md section 1-2) -----------------------------------
+    # --- derived quantities ---------------------------------------------------------------
 
     @property
     def two_spheres(self) -> bool:

@@ -1,6 +1,6 @@
 """The phase integrator: each phase of an impact is its own smooth ODE, ended by events.
 
-physics.md section 3 and 9. A phase integrates the gap `s`, the speed `v` and the four loss
+A phase integrates the gap `s`, the speed `v` and the four loss
 channels (dry, cap, visc, air) in scaled variables (s / L, v / V, losses / (ms V^2), time in
 L / V), so that one relative tolerance means the same thing in a 1 um contact and in a 1 mm
 withdrawal. Events are located by root finding (bisection) on the solver's dense output, so the

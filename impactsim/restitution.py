@@ -1,4 +1,4 @@
-"""The damping constant alpha(eps) of the Hertz dashpot (physics.md section 2).
+"""The damping constant alpha(eps) of the Hertz dashpot.
 
 In units where the overlap at touch moves at unit speed, a dry impact obeys the scale-free
 equation x'' = -x^(3/2) - alpha x^(1/4) x', x(0) = 0, x'(0) = 1 (x: overlap). Its restitution

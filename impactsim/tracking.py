@@ -1,4 +1,4 @@
-"""Bounce energies from a tracked trajectory or from the sounds of the impacts (physics.md 4, 7).
+"""Bounce energies from a tracked trajectory or from the sounds of the impacts.
 
 Two ways to measure the apex energies E_n = m g s_apex of a bouncing grain:
 
