@@ -1,4 +1,4 @@
-"""Closed forms against quadrature and against the numbers of physics.md section 8."""
+"""Closed forms against quadrature and against the numbers of the paper."""
 
 import math
 
@@ -28,7 +28,7 @@ def test_capillary_loss_matches_quadrature(Vt, theta, geometry):
 
 
 def test_paper_capillary_numbers_sphere_plate():
-    # physics.md section 8: exact 0.2035, printed form 0.2760, F0 Rb sqrt(Vw) 0.3199 uJ
+    # the paper: exact 0.2035, printed form 0.2760, F0 Rb sqrt(Vw) 0.3199 uJ
     p = im.Params()
     assert float(cf.capillary_loss(p)) * 1e6 == pytest.approx(0.2035, abs=5e-5)
     assert float(cf.capillary_loss_paper(p)) * 1e6 == pytest.approx(0.2760, abs=5e-5)
@@ -45,7 +45,7 @@ def test_paper_capillary_numbers_two_spheres():
 
 
 def test_vt_uncertainty_band_of_exact_integral():
-    # physics.md: Vt = 0.25 +- 0.06 gives 0.179-0.225 uJ with the exact integral
+    # Vt = 0.25 +- 0.06 gives 0.179-0.225 uJ with the exact integral
     lo = float(cf.capillary_loss(im.Params(Vt=0.19))) * 1e6
     hi = float(cf.capillary_loss(im.Params(Vt=0.31))) * 1e6
     assert lo == pytest.approx(0.179, abs=1.5e-3) and hi == pytest.approx(0.225, abs=1.5e-3)
@@ -57,7 +57,7 @@ def test_viscous_closed_form_matches_quadrature_of_the_ode():
     c = 6 * math.pi * float(p.eta) * float(p.Rs) ** 2 / float(p.ms)
     dv, _ = quad(lambda s: c / (s + float(p.delta)), 0, float(p.s_c), epsrel=1e-13, limit=200)
     assert float(cf.viscous_withdrawal_speed(p, 0.5)) == pytest.approx(0.5 - dv, rel=1e-12)
-    # physics.md: v0 = 1.8e-3 m/s on a plate; ln(1 + s_c/delta) ~ 6.5
+    # v0 = 1.8e-3 m/s on a plate; ln(1 + s_c/delta) ~ 6.5
     assert float(p.v0_visc) == pytest.approx(1.8e-3, rel=0.01)
     assert float(cf.viscous_log(p)) == pytest.approx(6.5, abs=0.05)
     # the paper's m v0 v at the impact speed from 2 cm, sqrt(2 g H) = 0.63 m/s: 2.95 nJ

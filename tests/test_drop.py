@@ -1,4 +1,4 @@
-"""Drops and return maps (physics.md section 4): closed forms, the ledger, jit/vmap/grad.
+"""Drops and return maps (the paper): closed forms, the ledger, jit/vmap/grad.
 
 All drops here use 12 bounces (the CLI default) so that they share one compilation.
 """
@@ -138,7 +138,7 @@ def test_drop_gradients_against_central_differences():
 
 
 def test_integrated_flights_agree_with_the_closed_form():
-    """physics.md section 4: the Stokes flight in closed form or integrated must agree."""
+    """the paper: the Stokes flight in closed form or integrated must agree."""
     p = im.Params()
     closed = im.drop(p, 0.02, BOUNCES)
     integrated = im.drop(p, 0.02, BOUNCES, flight="integrated")
@@ -151,7 +151,7 @@ def test_integrated_flights_agree_with_the_closed_form():
 
 
 def test_an_apex_below_the_film_is_captured_in_the_film(capsys):
-    """A 2 mm film: the bounces decay until an apex falls short of it (physics.md, known
+    """A 2 mm film: the bounces decay until an apex falls short of it (a known
     limits); the drop stops there, and the report says so."""
     from impactsim.report import drop_table
 

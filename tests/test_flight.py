@@ -125,7 +125,7 @@ def test_schiller_naumann_reduces_to_stokes_at_low_reynolds():
 
 
 def test_schiller_naumann_drags_more_at_2cm():
-    v = jnp.float64(0.63)  # Re ~ 84 (physics.md section 8)
+    v = jnp.float64(0.63)  # Re ~ 84 (the paper)
     sn = flight.rise(im.Params(drag="schiller-naumann"), v)
     stokes = flight.rise(im.Params(), v)
     assert 3.0 < float(sn.loss_air / stokes.loss_air) < 5.0

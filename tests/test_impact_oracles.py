@@ -1,4 +1,4 @@
-"""One impact against the closed forms of physics.md section 5 (each to 1e-7 relative)."""
+"""One impact against the closed forms of the paper (each to 1e-7 relative)."""
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +66,7 @@ def test_air_only_linear_drag_through_film_and_bridge():
 
 
 def test_paper_impact_numbers():
-    # physics.md section 8: at 0.6 m/s the viscous loss is 58 nJ (withdrawal from 0.49 m/s)
+    # the paper: at 0.6 m/s the viscous loss is 58 nJ (withdrawal from 0.49 m/s)
     r = im.impact(im.Params(), 0.6)
     assert float(r.loss_visc) * 1e9 == pytest.approx(58, abs=0.5)
     assert float(r.loss_cap) == pytest.approx(float(cf.capillary_loss(im.Params())), rel=1e-6)

@@ -60,7 +60,7 @@ def test_defaults_and_derived_quantities():
     p = im.Params()
     assert p.eps.dtype == jnp.float64
     assert float(p.m) == pytest.approx(4 / 3 * math.pi * 1e-9 * 2500, rel=1e-12)
-    assert float(p.m) == pytest.approx(1.0472e-5, rel=1e-4)  # physics.md table
+    assert float(p.m) == pytest.approx(1.0472e-5, rel=1e-4)  # the paper's numbers
     assert float(p.Rb) == 2e-3 and float(p.Vw) == pytest.approx(0.25 / 8)
     assert float(p.F0) == pytest.approx(4 * math.pi * 1e-3 * 0.072, rel=1e-12)
     vw = 0.25 / 8

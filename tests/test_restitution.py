@@ -51,7 +51,7 @@ def test_clamped_inversion_reaches_1e_10_and_agrees_with_scipy():
     assert np.all(np.asarray(alpha) > np.asarray(im.alpha_closed_form(EPS)))
 
 
-def test_clamp_raises_restitution_as_physics_md_states():
+def test_clamp_raises_restitution_by_the_known_amounts():
     # the unclamped alpha for 0.3 and 0.9 gives 0.397 and 0.902 with the clamp
     for target, clamped in [(0.3, 0.397), (0.9, 0.902)]:
         e = im.restitution_of_alpha(im.alpha_closed_form(target), clamp=True)
