@@ -19,10 +19,10 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from . import aot, forces
 from .autodiff import jacobian_jvp
+from .machine import run_machine
 from .params import Params
 from .phases import (
     APPROACH,
-    BACKENDS,
     COAST,
     CONTACT_CLAMPED,
     CONTACT_UNCLAMPED,
@@ -47,6 +47,9 @@ from .results import (
 SEGMENT_PHASES = (APPROACH, CONTACT_CLAMPED, COAST, WITHDRAWAL)
 V_FLOOR = 1e-6  # capture speed, relative to v_in
 CHANNELS = ("dry", "cap", "visc", "air")
+# "rk": all phases in one loop (`machine`); "rk-phases": the same integrator phase by phase;
+# "diffrax": phase by phase through `diffrax.diffeqsolve` (a second integrator).
+BACKENDS = ("rk", "rk-phases", "diffrax")
 
 
 class ImpactResult(eqx.Module):
@@ -126,6 +129,24 @@ def _impact_floats(
     """
     inputs = _input_result(params, v_in)
     masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
+    if backend == "rk":
+        options = dict(rtol=rtol, atol=atol, max_steps=max_steps, v_floor_ratio=V_FLOOR)
+        out, seg, result = run_machine(params, v_in, masked, inputs, **options)
+    else:
+        phase_backend = {"rk-phases": "rk", "diffrax": "diffrax"}[backend]
+        out, seg, result = _phase_by_phase(
+            params, v_in, masked, inputs, rtol, atol, max_steps, phase_backend
+        )
+    finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
+    result = fail_where(~finite & ~masked, RESULTS.nonfinite, result)
+    out["result"] = code_of(result).astype(jnp.float64)  # a float output, like `stuck`
+    return (out, seg) if segments else out
+
+
+def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps, backend):
+    """The impact phase after phase, each in its own integration (`run_phase`): the same
+    model as the machine (`machine.run_machine`), for the second integrator (diffrax) and
+    as the reference the machine is tested against."""
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
@@ -255,11 +276,6 @@ def _impact_floats(
     result = first_failure(
         inputs, *(RESULTS.where(active, p.result, RESULTS.successful) for p, active in phases)
     )
-    finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
-    result = fail_where(~finite & ~masked, RESULTS.nonfinite, result)
-    out["result"] = code_of(result).astype(jnp.float64)  # a float output, like `stuck`
-    if not segments:
-        return out
     t_touch = jnp.where(has_film, approach.duration, 0.0)
     t_release = t_touch + contact.duration
     coast_time = jnp.where(in_coast, coast.duration, 0.0) if coast is not None else 0.0
@@ -280,7 +296,7 @@ def _impact_floats(
     ]
     keys = ("start", "s0", "v0", "L", "V", "duration", "active")
     seg = {k: jnp.stack([jnp.asarray(r[i], jnp.float64) for r in rows]) for i, k in enumerate(keys)}
-    return out, seg
+    return out, seg, result
 
 
 def _result(v_in, out: dict) -> ImpactResult:
@@ -384,8 +400,10 @@ def impact(
       is stiff for an explicit solver and can take thousands of steps (4857 for a 0.3 mm
       grain through 45 um of 50 mPa s); under `vmap` a batch runs as long as its slowest
       member needs.
-    - `backend`: `"rk"`, the fused Dopri8 integrator (fast under `vmap`), or `"diffrax"`,
-      the same phases through `diffrax.diffeqsolve` (a second integrator to check against).
+    - `backend`: `"rk"`, the fused Dopri8 integrator running all phases in one loop
+      (`machine`: fast under `vmap`, one small program); `"rk-phases"`, the same integrator
+      phase after phase; or `"diffrax"`, the phases through `diffrax.diffeqsolve` (a
+      second integrator to check against).
     - `throw`: raise `SimulationError` if the impact failed (a step budget spent, a
       non-finite result). With `False`, or under a caller's `jit`/`vmap` (where nothing
       can be raised), the failure is reported in `ImpactResult.result` only.

@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,7 +95,7 @@ def _stages_looped(rhs, y, h, k0, args):
     return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
 
 
-def _stages(rhs, y, h, k0, args, looped=False):
+def rk_stages(rhs, y, h, k0, args, looped=False):
     """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
 
     `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
@@ -106,30 +107,57 @@ def _stages(rhs, y, h, k0, args, looped=False):
     return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
 
 
-def rk_step(rhs, y, h, k0, args, looped=False):
-    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
-    ks = _stages(rhs, y, h, k0, args, looped)
+def rk_step(rhs, y, h, k0, args, looped=False, with_stages=False):
+    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1)), and
+    the stacked stages as a fourth element `with_stages` (for `dense_output`)."""
+    ks = rk_stages(rhs, y, h, k0, args, looped)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
     y1 = y + h * _combine(_tableau().B, ks)
     err = h * _combine(_tableau().B_ERR, ks)
-    return y1, err, ks[-1]
+    return (y1, err, ks[-1], ks) if with_stages else (y1, err, ks[-1])
 
 
-def _dense_output(y, h, ks, theta):
-    """diffrax's Dopri8 interpolant at y(t + theta h), from the 14 stages of the step.
+class Interpolant(eqx.Module):
+    """diffrax's Dopri8 interpolant of one step, y(t + theta h), as a polynomial in theta.
 
     About h^6 accurate (rtol 1e-10 steps: ~1e-7), against h^9 for the step map, so it
-    only finds the event time to start Newton.
+    only finds the event time to start Newton. Its coefficients are formed once from the
+    step's 14 stages; each evaluation is then a Horner sum (event location evaluates it
+    tens of times). `components`: the state components to keep (all by default).
     """
-    weights = jnp.stack([jnp.polyval(jnp.asarray(c), theta) for c in _tableau().DENSE]) * theta
-    return y + h * jnp.tensordot(weights, ks, axes=1)
+
+    y: Float[Array, " n"]
+    h: Float[Array, ""]
+    coefficients: list[Float[Array, " n"]]  # highest power first, as `jnp.polyval`
+
+    def __init__(self, y, h, ks, components=None):
+        if components is not None:
+            y, ks = y[jnp.asarray(components)], ks[:, jnp.asarray(components)]
+        self.y, self.h = y, h
+        stages = list(ks)
+        self.coefficients = [_combine(column, stages) for column in _tableau().DENSE.T]
+
+    def __call__(self, theta):
+        total = self.coefficients[0]
+        for c in self.coefficients[1:]:
+            total = total * theta + c
+        return self.y + self.h * theta * total
 
 
-def _crossed(old, new, up: bool):
-    return ((old <= 0) & (new > 0)) if up else ((old > 0) & (new <= 0))
+def dense_output(y, h, ks, theta):
+    """The step's interpolant at y(t + theta h), from its 14 stages (see `Interpolant`)."""
+    return Interpolant(y, h, ks)(theta)
 
 
-def _first(flags):
+def crossed(old, new, up):
+    """Did an event condition cross zero from `old` to `new`? `up`: upwards (True) or
+    downwards (False); a Python bool, or a boolean array (directions as data)."""
+    if isinstance(up, bool):
+        return ((old <= 0) & (new > 0)) if up else ((old > 0) & (new <= 0))
+    return jnp.where(up, (old <= 0) & (new > 0), (old > 0) & (new <= 0))
+
+
+def first_true(flags):
     """One-hot of the first True in `flags` (priority order)."""
     out, seen = [], jnp.zeros((), bool)
     for f in flags:
@@ -164,7 +192,7 @@ def integrate_to_event(
     - `skip`: end before the first step (a masked batch member).
     - `rtol`, `atol`: tolerances of the RMS error norm; `max_steps`: accepted plus
       rejected steps allowed; `h0`: first trial step; `t_max`: time budget.
-    - `looped`: the stages of every step in a `fori_loop` (see `_stages`): a much smaller
+    - `looped`: the stages of every step in a `fori_loop` (see `rk_stages`): a much smaller
       program, for integrations whose run time does not matter (one scalar problem).
 
     **Returns:**
@@ -187,16 +215,10 @@ def integrate_to_event(
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
         h = jax.lax.stop_gradient(h)
         y1, err, k1 = rk_step(rhs, y, h, k, args, looped)
-        scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
-        error = jnp.sqrt(jnp.mean((err / scale) ** 2))
-        error = jnp.where(jnp.isfinite(error), error, jnp.inf)
-        accept = error <= 1.0
-        factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
-        factor_max = jnp.where(rejected, 1.0, _FACTOR_MAX)
-        h_next = h * jnp.clip(jax.lax.stop_gradient(factor), _FACTOR_MIN, factor_max)
+        accept, h_next = control_step(y, y1, err, h, rejected, rtol, atol)
         g1 = values(y1)
-        crossed = [_crossed(g[i], g1[i], d) & accept for i, d in enumerate(directions)]
-        hit, any_hit = _first(crossed)
+        crossings = [crossed(g[i], g1[i], d) & accept for i, d in enumerate(directions)]
+        hit, any_hit = first_true(crossings)
         move = accept & ~any_hit
         # on an event, keep the state before the step and its size: located below
         return (
@@ -231,48 +253,13 @@ def integrate_to_event(
     hit = done & ~skip
 
     # --- locate the event inside the step [t, t + h] ---------------------------------
-    index = jnp.argmax(fired)
-    g_start, g_stop = g[index], g_end[index]
-    ks = jax.lax.stop_gradient(_stages(rhs, y, h, k, args, looped=looped))
-
-    def interpolated_value(theta):
-        return values(_dense_output(y, h, ks, theta))[index]
-
-    theta = jax.lax.stop_gradient(_illinois(interpolated_value, g_start, g_stop, hit))
-
-    # A condition can cross twice inside one step and show no sign change at its ends: a
-    # grain that rises just past the rupture gap and falls back turns (the speed event
-    # fires) above s_c. So check every other condition at the located point; one that has
-    # already crossed fired earlier, and is located on (0, theta) instead.
-    g_at = jax.lax.stop_gradient(values(_dense_output(y, h, ks, theta)))
-    earlier, any_earlier = _first(
-        [(index != i) & _crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
-    )
-    any_earlier = hit & any_earlier
-    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
-    theta_before = theta
-
-    def interpolated_earlier(fraction):
-        return values(_dense_output(y, h, ks, fraction * theta_before))[index]
-
-    fraction = _illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
-    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
-
-    # Newton on the step map from the interpolant's root. The correction -g / g' carries
-    # the implicit-function-theorem tangent (g' held fixed: second order at the root), and
-    # so does the state, moved along dy/dtheta = h f(y_theta). That is the ODE's own
-    # derivative, which the step map's matches to its local error (~rtol); it comes free
-    # (FSAL: the step's last stage is f at its end), where a JVP of the step would cost two
-    # more steps. The error of the linear move is ~ correction^2 ~ 1e-14.
+    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
+    interpolant = Interpolant(y, h, ks)
+    theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, hit)
     y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
-    dy_dtheta = h * k_theta
-    g_theta, dg_dtheta = jax.jvp(lambda z: values(z)[index], (y_theta,), (dy_dtheta,))
-    dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))
-    usable = hit & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
-    correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
-    correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
-    y_final = jnp.where(hit, y_theta + correction * dy_dtheta, y)
-    t_final = t + jnp.where(hit, (theta + correction) * h, 0.0)
+    y_final, dtheta = newton_to_event(lambda z: values(z)[index], y_theta, h * k_theta, theta, hit)
+    y_final = jnp.where(hit, y_final, y)
+    t_final = t + jnp.where(hit, (theta + dtheta) * h, 0.0)
     fired_flags = [hit & (index == i) for i in range(n_events)]
     result = RESULTS.where(
         done,
@@ -282,7 +269,74 @@ def integrate_to_event(
     return t_final, y_final, fired_flags, steps, result
 
 
-def _illinois(fn, g_lo, g_hi, active):
+def control_step(y, y1, err, h, rejected, rtol, atol):
+    """The I-controller: `(accept, next step size)` for a trial step y -> y1 of size h."""
+    scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
+    error = jnp.sqrt(jnp.mean((err / scale) ** 2))
+    error = jnp.where(jnp.isfinite(error), error, jnp.inf)
+    factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
+    factor_max = jnp.where(rejected, 1.0, _FACTOR_MAX)
+    h_next = h * jnp.clip(jax.lax.stop_gradient(factor), _FACTOR_MIN, factor_max)
+    return error <= 1.0, h_next
+
+
+def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
+    """Where inside a step (its `Interpolant`, held constant) the first event fires.
+
+    `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
+    `fired`: one flag per condition, the one that crossed at the end. Returns `(theta,
+    index)`: the fraction of the step (no tangent) and the condition that fires there.
+    """
+    index = jnp.argmax(fired)
+
+    def interpolated_value(theta):
+        return values(interpolant(theta))[index]
+
+    theta = jax.lax.stop_gradient(illinois(interpolated_value, g[index], g_end[index], active))
+
+    # A condition can cross twice inside one step and show no sign change at its ends: a
+    # grain that rises just past the rupture gap and falls back turns (the speed event
+    # fires) above s_c. So check every other condition at the located point; one that has
+    # already crossed fired earlier, and is located on (0, theta) instead.
+    g_at = jax.lax.stop_gradient(values(interpolant(theta)))
+    earlier, any_earlier = first_true(
+        [(index != i) & crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
+    )
+    any_earlier = active & any_earlier
+    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
+    theta_before = theta
+
+    def interpolated_earlier(fraction):
+        return values(interpolant(fraction * theta_before))[index]
+
+    fraction = illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
+    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
+    return theta, index
+
+
+def newton_to_event(value, y_theta, dy_dtheta, theta, active):
+    """One Newton step on the step map from the interpolant's root `theta`.
+
+    `value(y)`: the firing condition; `y_theta`: the step map's state at theta;
+    `dy_dtheta`: h f(y_theta). Returns `(y_event, correction)` (theta + correction is the
+    event's fraction of the step).
+
+    The correction -g / g' carries the implicit-function-theorem tangent (g' held fixed:
+    second order at the root), and so does the state, moved along dy/dtheta = h f(y_theta).
+    That is the ODE's own derivative, which the step map's matches to its local error
+    (~rtol); it comes free (FSAL: the step's last stage is f at its end), where a JVP of
+    the step would cost two more steps. The error of the linear move is ~ correction^2
+    ~ 1e-14.
+    """
+    g_theta, dg_dtheta = jax.jvp(value, (y_theta,), (dy_dtheta,))
+    dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))
+    usable = active & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
+    correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
+    correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
+    return y_theta + correction * dy_dtheta, correction
+
+
+def illinois(fn, g_lo, g_hi, active):
     """A root of fn on (0, 1) by Illinois regula falsi, given fn(0) = g_lo, fn(1) = g_hi.
 
     Returns the best point evaluated, to ~1e-12 of the bracket (fn is cheap here).

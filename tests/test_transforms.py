@@ -106,3 +106,19 @@ def test_diffrax_backend_and_scipy_reference_agree(params, v):
         if name == "v_out":
             tol = max(tol, 1e-9)
         assert abs(a - b) <= tol and abs(a - c) <= tol, (name, a, b, c)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: the unclamped contact ends at zero overlap, where the dashpot's "
+    "xi^(1/4) makes the field's Jacobian singular; the discrete tangent is then wrong "
+    "(~1000x for eps) although the solution is right",
+)
+def test_unclamped_contact_gradient_matches_central_difference():
+    p, v = im.Params(clamp=False), 0.5
+    x0 = float(p.eps)
+    ad = float(jax.jacfwd(lambda e: im.impact(p.replace(eps=e), v).v_out)(jnp.asarray(x0)))
+    h = 1e-5 * x0
+    up, down = im.impact(p.replace(eps=x0 + h), v), im.impact(p.replace(eps=x0 - h), v)
+    fd = (float(up.v_out) - float(down.v_out)) / (2 * h)
+    assert ad == pytest.approx(fd, rel=1e-4)

@@ -1,0 +1,156 @@
+"""The phase machine (all phases in one loop) against the phases integrated one by one.
+
+The machine's field is written out for speed (one reciprocal for three denominators, terms
+switched by data); here it is held to the force laws and clocks of `phases`, term by term,
+and the whole impact to the phase-by-phase program (`backend="rk-phases"`), which shares
+only the step and the event location with it.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import machine, phases
+from impactsim.impact import SEGMENT_PHASES, _impact_floats, impact_with_segments
+
+CLAMPED = (phases.APPROACH, phases.CONTACT_CLAMPED, phases.COAST, phases.WITHDRAWAL)
+OUTPUTS = ("v_out", "E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_contact")
+
+
+def _states(rng, n, in_contact):
+    s = rng.uniform(-2.0, -0.01, n) if in_contact else rng.uniform(0.0, 1.5, n)
+    v = rng.uniform(-1.5, 1.5, n)
+    extra = rng.uniform(0.0, 3.0, n)
+    losses = rng.uniform(0.0, 0.1, (n, 4))
+    return np.column_stack([s, v, losses, extra])
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+@pytest.mark.parametrize("number", range(4))
+def test_field_and_events_equal_each_phase_law(number, clamp):
+    """At random states, in wet and dry contacts with a film: the machine's field and event
+    conditions are those of the phase (its law, clock and events), to rounding."""
+    params = im.Params(h_film=20e-6, eta=0.05, clamp=clamp)
+    phase = CLAMPED[number] if clamp or number != 1 else phases.CONTACT_UNCLAMPED
+    coef = phases.Coefficients.from_params(params)
+    L, V, v_floor = jnp.asarray(3e-6), jnp.asarray(0.4), jnp.asarray(1e-6)
+    scales = phases.Scales.of(L, V, coef.ms)
+    switches = machine._switches(jnp.asarray(number), L, V, coef, clamp)
+    reference = phases._scaled_field(phase.law, phase.clock)
+    rng = np.random.default_rng(number)
+    for y in _states(rng, 50, in_contact=number in (1, 2)):
+        y = jnp.asarray(y)
+        expected = reference(y if phase.clock is not None else y[:6], (coef, scales))
+        got = machine._field(y, (switches, coef))
+        if phase.clock is None:  # the machine carries the time as a seventh component
+            assert float(got[6]) == 1.0
+            got = got[:6]
+        np.testing.assert_allclose(
+            got, expected, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(expected)))
+        )
+        conditions = machine._conditions(y, (switches, coef), v_floor)
+        for i, (condition, up) in enumerate(zip(phase.conditions, phase.directions)):
+            value = condition(y[0] * L, y[1] * V, coef, v_floor)
+            assert float(conditions[i]) == pytest.approx(float(value), rel=1e-14, abs=1e-20)
+            assert bool(switches.up if i == 0 else False) == up
+
+
+def _draw(rng):
+    """Wide but physical parameters (a film for half of them), and an impact speed."""
+    film = rng.uniform() < 0.5
+    params = im.Params(
+        R=10 ** rng.uniform(-4.3, -2.5),
+        eps=rng.uniform(0.3, 1.0),
+        Vt=0.0 if rng.uniform() < 0.2 else 10 ** rng.uniform(-3, -0.3),
+        eta=10 ** rng.uniform(-3, -1),
+        delta=10 ** rng.uniform(-8, -5),
+        h_film=10 ** rng.uniform(-6, -4.5) if film else 0.0,
+        clamp=bool(rng.uniform() < 0.7),
+    )
+    return params, 10 ** rng.uniform(-1.5, 0.3)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_machine_equals_phase_by_phase_over_random_impacts(seed):
+    rng = np.random.default_rng(100 + seed)
+    seen = set()
+    for _ in range(6):
+        params, v = _draw(rng)
+        one = im.impact(params, v, throw=False)
+        other = im.impact(params, v, backend="rk-phases", throw=False)
+        assert int(one.result._value) == int(other.result._value)
+        if int(one.result._value) != 0:
+            continue
+        assert bool(one.stuck) == bool(other.stuck)
+        seen.add(bool(one.stuck))
+        for name in OUTPUTS:
+            a, b = float(getattr(one, name)), float(getattr(other, name))
+            assert a == pytest.approx(b, rel=1e-8, abs=1e-9 * float(one.E_in)), (name, params, v)
+        assert abs(float(one.ledger_residual)) < 1e-8
+
+
+def test_segments_equal_phase_by_phase():
+    """The phases as segments (what trajectories are sampled from)."""
+    params = im.Params(h_film=20e-6, eta=0.02)
+    _, seg = impact_with_segments(params, 0.5)
+    _, expected = _impact_floats(params, 0.5, 1e-10, 1e-10, 16384, "rk-phases", segments=True)
+    active = np.asarray(seg["active"]) > 0
+    np.testing.assert_array_equal(active, np.asarray(expected["active"]) > 0)
+    assert active.sum() == len(SEGMENT_PHASES)  # approach, contact, coast, withdrawal
+    for key in ("start", "s0", "v0", "L", "V", "duration"):
+        np.testing.assert_allclose(seg[key][active], expected[key][active], rtol=1e-8, atol=1e-15)
+
+
+def test_batch_members_in_different_phases_equal_single_runs():
+    """Under vmap the members run their phases out of step (film or none, capture or
+    rebound, dry or wet): each equals its own run."""
+    rng = np.random.default_rng(7)
+    n = 16
+    h_film = jnp.asarray(np.where(rng.uniform(size=n) < 0.5, 20e-6, 0.0))
+    Vt = jnp.asarray(np.where(rng.uniform(size=n) < 0.3, 0.0, rng.uniform(0.01, 0.3, n)))
+    v = jnp.asarray(rng.uniform(0.02, 1.0, n))
+    base = im.Params(eta=0.02)
+
+    def run(h, vt, speed):
+        return im.impact(base.replace(h_film=h, Vt=vt), speed)
+
+    batch = jax.jit(jax.vmap(run))(h_film, Vt, v)
+    assert 0 < int(batch.stuck.sum()) < n
+    for i in range(n):
+        one = run(float(h_film[i]), float(Vt[i]), float(v[i]))
+        for name in OUTPUTS:
+            assert float(getattr(batch, name)[i]) == pytest.approx(
+                float(getattr(one, name)), rel=1e-12, abs=1e-12 * float(one.E_in)
+            ), (i, name)
+        # a sum of phase durations: rounding of the batched program shows at ~1e-12
+        assert float(batch.t_end[i]) == pytest.approx(float(one.t_end), rel=1e-10)
+
+
+@pytest.mark.parametrize(
+    ("params", "v"),
+    [(im.Params(), 0.4), (im.Params(eps=0.7), 0.5), (im.Params(Vt=0.0, eta=0.05), 0.4)],
+)
+def test_derivatives_equal_phase_by_phase(params, v):
+    """Where both take the same steps (the same discrete scheme), the same derivatives.
+
+    Where the step sequences differ by a step, derivatives of the discrete solutions differ
+    by up to ~1e-5 relative (the step controller bounds the error of the solution, not of
+    its derivatives): the same spread the phase-by-phase program shows between rtol 1e-10
+    and 1e-11. So this compares the cases that step alike, and checks that they do.
+    """
+    fields = ("eps", "Vt", "delta", "eta", "gamma")
+
+    def outputs(x, backend):
+        p = params.replace(**dict(zip(fields, x)))
+        hit = im.impact(p, v, backend=backend)
+        return jnp.stack([hit.v_out, hit.loss_dry, hit.loss_cap, hit.t_end])
+
+    x = jnp.asarray([float(getattr(params, f)) for f in fields])
+    steps = [int(im.impact(params, v, backend=b).num_steps) for b in ("rk", "rk-phases")]
+    assert steps[0] == steps[1]
+    one = jax.jacfwd(lambda x: outputs(x, "rk"))(x) * x
+    other = jax.jacfwd(lambda x: outputs(x, "rk-phases"))(x) * x
+    scale = jnp.max(jnp.abs(other), axis=1, keepdims=True)
+    np.testing.assert_allclose(one / scale, other / scale, rtol=0, atol=1e-9)
