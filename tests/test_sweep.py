@@ -56,7 +56,13 @@ def test_sweep_equals_single_impacts(reference):
     rng = np.random.default_rng(0)
     for i, j in zip(rng.integers(0, len(VOLUMES), 6), rng.integers(0, CHUNK, 6)):
         r = im.impact(PARAMS.replace(Vt=VOLUMES[i]), SPEEDS[j])
-        for name in ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_contact"):
+        # a batched program rounds differently: to 1e-12, or 1e-12 of the impact's energy
+        # for the small channels (as tests/test_transforms.py)
+        for name in ("loss_dry", "loss_cap", "loss_visc", "loss_air"):
+            np.testing.assert_allclose(
+                ds[name].values[i, j], getattr(r, name), rtol=1e-12, atol=1e-12 * float(r.E_in)
+            )
+        for name in ("v_out", "t_contact"):
             np.testing.assert_allclose(ds[name].values[i, j], getattr(r, name), rtol=1e-12)
         assert bool(ds.stuck.values[i, j]) == bool(r.stuck)
         losses = [float(getattr(r, f"loss_{c}")) for c in CHANNELS]
