@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import PyTree
 
 
@@ -32,25 +33,38 @@ def jacobian_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
 
     **Returns:**
 
-    A function with the same values whose JVP is `J @ dx`, with `J = jax.jacfwd(fn)(x)`.
+    A function with the same values whose JVP is `J @ dx`, with `J = jax.jacfwd(fn)(x)`
+    taken with respect to the leaves of `x` whose tangents are not known to be zero: a
+    fit of three parameters or a sensitivity to one differentiates through three or one
+    tangent, not through every input (JAX hands the rule symbolic zeros for the rest).
     """
 
     @jax.custom_jvp
     def wrapped(x):
         return fn(x)
 
-    @wrapped.defjvp
     def _jvp(primals, tangents):
         (x,), (dx,) = primals, tangents
+        leaves, treedef = jax.tree.flatten(x)
+        d_leaves = treedef.flatten_up_to(dx)
+        live = [i for i, d in enumerate(d_leaves) if not isinstance(d, SymbolicZero)]
 
-        def value_twice(x):
-            y = fn(x)
+        def value_twice(live_leaves):
+            full = list(leaves)
+            for i, leaf in zip(live, live_leaves):
+                full[i] = leaf
+            y = fn(jax.tree.unflatten(treedef, full))
             return y, y
 
-        jac, y = jax.jacfwd(value_twice, has_aux=True)(x)
+        if not live:
+            y = fn(x)
+            return y, jax.tree.map(jnp.zeros_like, y)
+        jac, y = jax.jacfwd(value_twice, has_aux=True)([leaves[i] for i in live])
         y_def = jax.tree.structure(y)
         jac_leaves = y_def.flatten_up_to(jac)
-        dy = [_apply_jacobian(j, dx) for j in jac_leaves]
+        live_tangents = [d_leaves[i] for i in live]
+        dy = [_apply_jacobian(j, live_tangents) for j in jac_leaves]
         return y, jax.tree.unflatten(y_def, dy)
 
+    wrapped.defjvp(_jvp, symbolic_zeros=True)
     return wrapped
