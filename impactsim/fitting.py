@@ -172,16 +172,26 @@ def plain_residuals(robust, loss: str, f_scale: float) -> np.ndarray:
     return np.sign(robust) * f_scale * np.sqrt(u)
 
 
-def _point_fields(z, arrays: _Arrays) -> dict:
+def _point_fields(z, arrays: _Arrays, driven: tuple[str, ...]) -> dict:
+    """Every Params field of every point at free values z.
+
+    Why the static `driven` (the fields some free entry drives): a field outside it is
+    then a constant, not a function of z, so its tangent is a symbolic zero and the
+    simulator's Jacobian is taken with respect to the driven fields only
+    (`autodiff.jacobian_jvp`): three columns for a fit of eps, Vt and delta, not one per
+    Params field."""
     natural = _natural(z, arrays.upper)
     fields = {}
     for f, name in enumerate(FIELDS):
+        if name not in driven:
+            fields[name] = arrays.base[f]
+            continue
         entry = arrays.entry_of[:, f]
         fields[name] = jnp.where(entry >= 0, natural[jnp.maximum(entry, 0)], arrays.base[f])
     return fields
 
 
-def _model(z, arrays: _Arrays, statics: dict, opts: _Options):
+def _model(z, arrays: _Arrays, statics: dict, opts: _Options, driven: tuple[str, ...]):
     """E_{n+1} of every data point at free values z (0 where the model captures).
 
     NaN where the simulation failed at this trial point (a spent step budget): the
@@ -192,17 +202,27 @@ def _model(z, arrays: _Arrays, statics: dict, opts: _Options):
         E_next, code = bounce_from_energy(Params(**fields, **statics), E_n, opts)
         return jnp.where(code == 0, E_next, jnp.nan)
 
-    return jax.vmap(one)(_point_fields(z, arrays), arrays.E_n)
+    return jax.vmap(one)(_point_fields(z, arrays, driven), arrays.E_n)
 
 
 def _residuals(z, args):
     """The residuals the solver minimises: robust-transformed data rows, then priors."""
-    arrays, statics, opts = args
-    data = arrays.weight * (_model(z, arrays, statics, opts) - arrays.E_next)
+    arrays, statics, opts, driven = args
+    data = arrays.weight * (_model(z, arrays, statics, opts, driven) - arrays.E_next)
     natural = _natural(z, arrays.upper)
     prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
     robust = robust_residuals(data, arrays.loss, arrays.f_scale)
     return jnp.concatenate([robust, prior])
+
+
+def residual_noise(rtol: float, values, weight) -> float:
+    """The smallest change of the residuals a fit can resolve: the simulator reproduces a
+    value to ~rtol of itself, so a residual (value - data) * weight jitters by ~rtol |value|
+    weight from one trial point to the next (its adaptive steps change). The solver's
+    tolerance is held above ten times this: a convergence test on residual changes below
+    it passes or fails by chance (seen: a fit of apex energies at sigma = 5 nJ, jitter
+    ~1e-7, ran out of steps at the optimum with tol = 1e-8)."""
+    return float(10.0 * rtol * np.max(np.abs(np.asarray(values) * np.asarray(weight))))
 
 
 class _Solution(eqx.Module):
@@ -308,6 +328,11 @@ class _Problem:
     max_steps: int
     loss: str = "linear"
     f_scale: float = 1.0
+
+    @property
+    def driven(self) -> tuple[str, ...]:
+        """The Params fields some free entry drives, in the order of FIELDS."""
+        return tuple(f for f in FIELDS if f in self.entry_field)
 
     @property
     def statics(self) -> dict:
@@ -422,8 +447,9 @@ class _Problem:
 
     def solve(self, z0: np.ndarray, held: Mapping[str, float] | None = None) -> _Solution:
         arrays, _ = self.arrays(held)
-        tol = jnp.asarray(self.tol, jnp.float64)
-        args = (arrays, self.statics, self.opts)
+        floor = residual_noise(self.opts.rtol, arrays.E_next, arrays.weight)
+        tol = jnp.asarray(max(self.tol, floor), jnp.float64)
+        args = (arrays, self.statics, self.opts, self.driven)
         return _solve(_residuals, jnp.asarray(z0), args, tol, self.max_steps)
 
 
@@ -891,6 +917,21 @@ def _covariance_z(result: FitResult) -> np.ndarray:
     return np.asarray(result.covariance) / np.outer(d, d)
 
 
+# A fit whose step budget ran out is still converged if no step could lower chi^2 by more
+# than this: near the optimum the residuals jitter at the simulator's resolution (its
+# adaptive steps change from one trial point to the next), and the solver's test on the
+# change of every residual can then pass or fail by chance.
+STATIONARY_CHI2 = 1e-6
+
+
+def _gauss_newton_gain(J: np.ndarray, r: np.ndarray) -> float:
+    """How much a full Gauss-Newton step would lower sum(r^2): the squared norm of the
+    residuals' projection onto the Jacobian's column space, |U^T r|^2."""
+    U, sv, _ = np.linalg.svd(J, full_matrices=False)
+    U = U[:, sv > (sv[0] if sv.size else 0.0) * 1e-12]
+    return float(np.sum((U.T @ r) ** 2))
+
+
 def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     k = len(problem.names)
     n = problem.num_points()
@@ -910,7 +951,8 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     model = problem.model_values(r[:n])
     if not np.any(J[:n, :k]):
         raise FitError(problem.no_gradient_message)
-    if code == 1:
+    stationary = code == 1 and _gauss_newton_gain(J[:, :k], r_min) < STATIONARY_CHI2
+    if code == 1 and not stationary:
         raise FitError(
             f"no convergence within {problem.max_steps} Levenberg-Marquardt steps; "
             "raise fit_steps or start nearer the optimum"
@@ -956,7 +998,13 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
         num_data=n,
         iterations=int(sol.steps),
         converged=True,
-        message=f"converged in {int(sol.steps)} steps" + problem.model_note(model),
+        message=(
+            f"chi^2 stationary after {int(sol.steps)} steps (a Gauss-Newton step would lower "
+            f"it by < {STATIONARY_CHI2:g}; the step test is below the simulator's resolution)"
+            if stationary
+            else f"converged in {int(sol.steps)} steps"
+        )
+        + problem.model_note(model),
         absolute_sigma=problem.absolute_sigma,
         fitted=fitted,
         model=model_by_set,
@@ -1005,7 +1053,8 @@ def fit_return_map(
     - `profiles`: parameters to profile after the fit (`FitResult.profile`); `"auto"`
       profiles delta when it is free, `()` none.
     - `rtol`, `atol`, `max_steps`: the simulator's options (as for `return_map`).
-    - `tol`, `fit_steps`: the solver's tolerance (on z and on chi^2) and step budget.
+    - `tol`, `fit_steps`: the solver's tolerance (on z and on the residuals; raised to the
+      simulator's resolution where that is coarser, see `residual_noise`) and step budget.
     - `loss`, `f_scale`: `"linear"` (least squares), or a robust loss against outliers,
       `"soft_l1"`, `"huber"` or `"cauchy"` (as in `scipy.optimize.least_squares`), turning
       over at `f_scale` standard errors. Robust losses run through the same compiled

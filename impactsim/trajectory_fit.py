@@ -34,6 +34,7 @@ from .fitting import (
     _natural,
     _solve,
     _upper,
+    residual_noise,
     to_unconstrained,
 )
 from .flight import stokes_path
@@ -91,13 +92,18 @@ def _flight_frames(params: Params, result, H0, tau):
 
 
 def _track_residuals(z, args):
-    arrays, statics, opts, bounces = args
+    arrays, statics, opts, bounces, driven = args
     natural = _natural(z, arrays.upper)
 
     def pick(entry, base):
         return jnp.where(entry >= 0, natural[jnp.maximum(entry, 0)], base)
 
-    fields = {name: pick(arrays.entry_of[f], arrays.base[f]) for f, name in enumerate(FIELDS)}
+    # fields no entry drives stay constants: the simulator's Jacobian skips them
+    # (`fitting._point_fields`)
+    fields = {
+        name: pick(arrays.entry_of[f], arrays.base[f]) if name in driven else arrays.base[f]
+        for f, name in enumerate(FIELDS)
+    }
     params = Params(**fields, **statics)
     H0 = pick(arrays.nuisance_entry[0], arrays.nuisance_base[0])
     t0 = pick(arrays.nuisance_entry[1], arrays.nuisance_base[1])
@@ -209,8 +215,10 @@ class _TrackProblem:
 
     def solve(self, z0, held=None):
         arrays, _ = self.arrays(held)
-        args = (arrays, self.statics, self.opts, self.bounces)
-        tol = jnp.asarray(self.tol, jnp.float64)
+        driven = tuple(f for f in FIELDS if f in self.entry_field)
+        args = (arrays, self.statics, self.opts, self.bounces, driven)
+        floor = residual_noise(self.opts.rtol, arrays.s, arrays.weight)
+        tol = jnp.asarray(max(self.tol, floor), jnp.float64)
         return _solve(_track_residuals, jnp.asarray(z0), args, tol, self.max_steps)
 
     def model_values(self, data_residuals):

@@ -232,13 +232,24 @@ def test_failures_say_why(clean_maps, monkeypatch):
     assert int(spent.code) == 1 and int(spent.steps) == 2
     real_solve = fitting._Problem.solve
 
-    def solve_spending_the_budget(self, z0, held=None):
-        return eqx.tree_at(lambda s: s.code, real_solve(self, z0, held), jnp.asarray(1))
+    def solve_spending_the_budget(self, z0, held=None, away=True):
+        sol = real_solve(self, z0, held)
+        # away from the optimum: residuals a Gauss-Newton step could still lower
+        residuals = sol.residuals + 10.0 * sol.jacobian[:, 0] if away else sol.residuals
+        return eqx.tree_at(lambda s: (s.code, s.residuals), sol, (jnp.asarray(1), residuals))
 
     with monkeypatch.context() as patch:
         patch.setattr(fitting._Problem, "solve", solve_spending_the_budget)
         with pytest.raises(FitError, match="no convergence within 200 .* raise fit_steps"):
             fit_return_map(data, WATER, ("eps", "Vt"), profiles=())
+    # ... but at the optimum, where only the step test failed (it cannot pass below the
+    # simulator's resolution), the fit stands, and says so
+    with monkeypatch.context() as patch:
+        patch.setattr(
+            fitting._Problem, "solve", lambda *a, **k: solve_spending_the_budget(*a, away=False)
+        )
+        fit = fit_return_map(data, WATER, ("eps", "Vt"), profiles=())
+        assert fit.converged and "chi^2 stationary after" in fit.message
     with pytest.raises(ValueError, match="not finite"):
         im.ReturnMap(WATER_E, np.r_[clean_maps["water"][:-1], np.nan], np.full(15, SIGMA))
     with pytest.raises(ValueError, match="unknown parameter 'colour'"):
@@ -333,3 +344,17 @@ def test_trajectory_fit_rejects_bad_records():
         fit_trajectory([0.0, 0.1, 0.05], [0.02, 0.01, 0.0])
     with pytest.raises(ValueError, match="unknown parameter"):
         fit_trajectory(np.arange(20) / 491.3, np.full(20, 0.02), free=("colour",))
+
+
+def test_gauss_newton_gain_is_the_decrease_of_a_full_step():
+    """The stationarity test's figure against the step itself (least squares by lstsq)."""
+    rng = np.random.default_rng(5)
+    J = rng.normal(size=(12, 3)) @ np.diag([1.0, 1e-3, 1e3])  # badly scaled columns
+    r = rng.normal(size=12)
+    step = np.linalg.lstsq(J, r, rcond=None)[0]
+    decrease = np.sum(r**2) - np.sum((r - J @ step) ** 2)
+    assert fitting._gauss_newton_gain(J, r) == pytest.approx(decrease, rel=1e-10)
+    J_rank_2 = np.column_stack([J[:, 0], J[:, 0], J[:, 2]])  # a direction the data miss
+    step = np.linalg.lstsq(J_rank_2, r, rcond=None)[0]
+    decrease = np.sum(r**2) - np.sum((r - J_rank_2 @ step) ** 2)
+    assert fitting._gauss_newton_gain(J_rank_2, r) == pytest.approx(decrease, rel=1e-10)
