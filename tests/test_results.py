@@ -32,7 +32,7 @@ def test_no_host_callback_in_impact_drop_fit_and_sweep_programs():
     data = im.ReturnMap(E_n=E, E_next=0.6 * E)
     problem = fitting._build_problem(data, P, ("eps",), None, None, 1e-10, 1e-10, 16384, 1e-8, 200)
     arrays, _ = problem.arrays()
-    args = (arrays, problem.statics, problem.opts)
+    args = (arrays, problem.statics, problem.opts, problem.driven)
     z0 = jnp.asarray(problem.z_start({"eps": 0.8}))
     _no_callback(fitting._solve_jit.lower(fitting._residuals, z0, args, 1e-8, 200))
     spec = sweeps.make_spec(P, {"v_in": [0.3, 0.6]}, outputs=("v_out",))
