@@ -101,14 +101,27 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
             dyn, static = eqx.partition(p, eqx.is_array)
             return jax.jacfwd(lambda d: im.impact(eqx.combine(d, static), v).v_out)(dyn)
 
+        # ... and w.r.t. the three a fit frees (the other fields' tangents are zero). As
+        # separate arguments: stacked with the batched Vt, eps would be batched too, and
+        # alpha(eps) (a Newton solve through the contact) solved once per impact
+        def jac_three(Vt, v):
+            def v_out(eps, Vt, delta):
+                return im.impact(params.replace(eps=eps, Vt=Vt, delta=delta), v).v_out
+
+            return jax.jacfwd(v_out, argnums=(0, 1, 2))(params.eps, Vt, params.delta)
+
         m = min(n, 2000)
         jac = jax.jit(jax.vmap(jac_one))
         jax.block_until_ready(jac(Vt[:m], v_in[:m]))
+        jac3 = jax.jit(jax.vmap(jac_three))
+        jax.block_until_ready(jac3(Vt[:m], v_in[:m]))
         fwd = jax.jit(jax.vmap(one))
         jax.block_until_ready(fwd(Vt[:m], v_in[:m]))
         t_jac = _time(lambda: jax.block_until_ready(jac(Vt[:m], v_in[:m])), 2)
+        t_jac3 = _time(lambda: jax.block_until_ready(jac3(Vt[:m], v_in[:m])), 2)
         t_fwd = _time(lambda: jax.block_until_ready(fwd(Vt[:m], v_in[:m])), 2)
         out["jacfwd_over_forward"] = t_jac / t_fwd
+        out["jacfwd3_over_forward"] = t_jac3 / t_fwd
         out["jacfwd_inputs"] = len(im.Params().float_fields())
     return out
 
@@ -161,7 +174,8 @@ def main(argv=None):
     print(f"\njit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
     print(
         f"jacfwd of v_out w.r.t. all {one['jacfwd_inputs']} float fields, over the forward "
-        f"pass: {one['jacfwd_over_forward']:.1f}x"
+        f"pass: {one['jacfwd_over_forward']:.1f}x; w.r.t. eps, Vt, delta: "
+        f"{one['jacfwd3_over_forward']:.1f}x"
     )
     print(f"captured in the batch: {one['stuck']}; max |ledger residual|: {one['max_ledger']:.1e}")
     print(
