@@ -19,7 +19,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from . import aot, forces
 from .autodiff import jacobian_jvp
-from .machine import run_machine
+from .machine import ledger, run_machine
 from .params import Params
 from .phases import (
     APPROACH,
@@ -251,26 +251,11 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps,
     s_end = jnp.where(~stuck & ~bridge, 0.0, s_end)
     s_end = jnp.where(~stuck & bridge, coef.s_c, s_end)
     elastic_out = jnp.where(caught_on_plate, stored, 0.0)
-    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * jnp.where(has_film, params.h_film, 0.0)
-    E_out = 0.5 * coef.ms * v_end**2 + coef.weight * s_end + elastic_out
-
     t_contact = jnp.where(in_contact, contact.duration, 0.0)
     if coast is not None:
         t_contact = t_contact + jnp.where(in_coast, coast.duration, 0.0)
-
-    out = dict(
-        v_out=jnp.where(stuck, 0.0, v_end),
-        E_in=E_in,
-        E_out=E_out,
-        loss_dry=losses[0],
-        loss_cap=losses[1],
-        loss_visc=losses[2],
-        loss_air=losses[3],
-        t_contact=t_contact,
-        t_end=time,
-        s_end=s_end,
-        stuck=stuck.astype(jnp.float64),
-        num_steps=steps.astype(jnp.float64),
+    out = ledger(
+        params, coef, v_in, v_end, s_end, stuck, elastic_out, losses, t_contact, time, steps
     )
     # Every phase that ran must have ended on an event, not on a step or time budget.
     result = first_failure(

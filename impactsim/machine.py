@@ -365,6 +365,29 @@ def _round(state: _State, problem: _Problem) -> _State:
     return _locate_and_end(dataclasses.replace(state, stepper=stepper), args, problem)
 
 
+def ledger(
+    params, coef, v_in, v_end, s_end, stuck, elastic_out, losses, t_contact, t_end, steps
+) -> dict:
+    """The impact's outputs as float scalars, its energy in and out booked against the
+    losses per channel (the keys of `impact._impact_floats`, less `result`)."""
+    film = jnp.where(params.h_film > 0, params.h_film, 0.0)  # the fall through the film
+    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * film
+    return dict(
+        v_out=jnp.where(stuck, 0.0, v_end),
+        E_in=E_in,
+        E_out=0.5 * coef.ms * v_end**2 + coef.weight * s_end + elastic_out,
+        loss_dry=losses[0],
+        loss_cap=losses[1],
+        loss_visc=losses[2],
+        loss_air=losses[3],
+        t_contact=t_contact,
+        t_end=t_end,
+        s_end=s_end,
+        stuck=stuck.astype(jnp.float64),
+        num_steps=jnp.asarray(steps).astype(jnp.float64),
+    )
+
+
 def run_machine(
     params: Params,
     v_in: Scalar,
@@ -450,22 +473,18 @@ def run_machine(
     state = jax.lax.while_loop(
         lambda s: s.stepper.phase != DONE, lambda s: _round(s, problem), state
     )
-    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * jnp.where(has_film, params.h_film, 0.0)
-    E_out = 0.5 * coef.ms * state.v_end**2 + coef.weight * state.s_end + state.elastic_out
-    losses = state.losses
-    out = dict(
-        v_out=jnp.where(state.stuck, 0.0, state.v_end),
-        E_in=E_in,
-        E_out=E_out,
-        loss_dry=losses[0],
-        loss_cap=losses[1],
-        loss_visc=losses[2],
-        loss_air=losses[3],
-        t_contact=state.t_contact,
-        t_end=state.time,
-        s_end=state.s_end,
-        stuck=state.stuck.astype(jnp.float64),
-        num_steps=state.stepper.steps_total.astype(jnp.float64),
+    out = ledger(
+        params,
+        coef,
+        v_in,
+        state.v_end,
+        state.s_end,
+        state.stuck,
+        state.elastic_out,
+        state.losses,
+        state.t_contact,
+        state.time,
+        state.stepper.steps_total,
     )
     keys = ("start", "s0", "v0", "L", "V", "duration", "active")
     segments = {key: state.segments[i] for i, key in enumerate(keys)}
