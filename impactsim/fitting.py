@@ -172,6 +172,12 @@ def plain_residuals(robust, loss: str, f_scale: float) -> np.ndarray:
     return np.sign(robust) * f_scale * np.sqrt(u)
 
 
+def driven_fields(entry_field: Sequence[str]) -> tuple[str, ...]:
+    """The Params fields some free entry drives, in the order of FIELDS (entries that are
+    no Params field, e.g. a trajectory's H0 and t0, left out)."""
+    return tuple(f for f in FIELDS if f in entry_field)
+
+
 def _point_fields(z, arrays: _Arrays, driven: tuple[str, ...]) -> dict:
     """Every Params field of every point at free values z.
 
@@ -331,8 +337,7 @@ class _Problem:
 
     @property
     def driven(self) -> tuple[str, ...]:
-        """The Params fields some free entry drives, in the order of FIELDS."""
-        return tuple(f for f in FIELDS if f in self.entry_field)
+        return driven_fields(self.entry_field)
 
     @property
     def statics(self) -> dict:

@@ -107,14 +107,13 @@ def rk_stages(rhs, y, h, k0, args, looped=False):
     return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
 
 
-def rk_step(rhs, y, h, k0, args, looped=False, with_stages=False):
-    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1)), and
-    the stacked stages as a fourth element `with_stages` (for `dense_output`)."""
+def rk_step(rhs, y, h, k0, args, looped=False):
+    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
     ks = rk_stages(rhs, y, h, k0, args, looped)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
     y1 = y + h * _combine(_tableau().B, ks)
     err = h * _combine(_tableau().B_ERR, ks)
-    return (y1, err, ks[-1], ks) if with_stages else (y1, err, ks[-1])
+    return y1, err, ks[-1]
 
 
 class Interpolant(eqx.Module):
@@ -142,11 +141,6 @@ class Interpolant(eqx.Module):
         for c in self.coefficients[1:]:
             total = total * theta + c
         return self.y + self.h * theta * total
-
-
-def dense_output(y, h, ks, theta):
-    """The step's interpolant at y(t + theta h), from its 14 stages (see `Interpolant`)."""
-    return Interpolant(y, h, ks)(theta)
 
 
 def crossed(old, new, up):
@@ -253,13 +247,11 @@ def integrate_to_event(
     hit = done & ~skip
 
     # --- locate the event inside the step [t, t + h] ---------------------------------
-    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
-    interpolant = Interpolant(y, h, ks)
-    theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, hit)
-    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
-    y_final, dtheta = newton_to_event(lambda z: values(z)[index], y_theta, h * k_theta, theta, hit)
-    y_final = jnp.where(hit, y_final, y)
-    t_final = t + jnp.where(hit, (theta + dtheta) * h, 0.0)
+    fraction, index, y_event = event_in_step(
+        rhs, values, y, h, k, args, g, g_end, fired, directions, hit, looped=looped
+    )
+    y_final = jnp.where(hit, y_event, y)
+    t_final = t + jnp.where(hit, fraction * h, 0.0)
     fired_flags = [hit & (index == i) for i in range(n_events)]
     result = RESULTS.where(
         done,
@@ -267,6 +259,43 @@ def integrate_to_event(
         RESULTS.where(steps >= max_steps, RESULTS.max_steps_reached, RESULTS.time_budget_reached),
     )
     return t_final, y_final, fired_flags, steps, result
+
+
+def event_in_step(
+    rhs,
+    values,
+    y,
+    h,
+    k,
+    args,
+    g,
+    g_end,
+    fired,
+    directions,
+    active,
+    *,
+    components=None,
+    looped=False,
+):
+    """The event inside the step of size h from y that crossed it, exactly on its surface.
+
+    `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
+    `fired`: one flag per condition, the one that crossed at the end; `components`: the
+    state components the conditions read (the interpolant keeps only those). The step's
+    stages are formed again (held constant), the event located on their interpolant
+    (`locate_in_step`), then one step to it and Newton on the surface (`newton_to_event`).
+
+    Returns `(fraction, index, y_event)`: the event's fraction of the step, which condition
+    fires, and the state there.
+    """
+    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
+    interpolant = Interpolant(y, h, ks, components)
+    theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, active)
+    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
+    y_event, correction = newton_to_event(
+        lambda z: values(z)[index], y_theta, h * k_theta, theta, active
+    )
+    return theta + correction, index, y_event
 
 
 def control_step(y, y1, err, h, rejected, rtol, atol):
@@ -292,7 +321,7 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     def interpolated_value(theta):
         return values(interpolant(theta))[index]
 
-    theta = jax.lax.stop_gradient(illinois(interpolated_value, g[index], g_end[index], active))
+    theta = jax.lax.stop_gradient(_illinois(interpolated_value, g[index], g_end[index], active))
 
     # A condition can cross twice inside one step and show no sign change at its ends: a
     # grain that rises just past the rupture gap and falls back turns (the speed event
@@ -309,7 +338,7 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     def interpolated_earlier(fraction):
         return values(interpolant(fraction * theta_before))[index]
 
-    fraction = illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
+    fraction = _illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
     theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
     return theta, index
 
@@ -336,7 +365,7 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active):
     return y_theta + correction * dy_dtheta, correction
 
 
-def illinois(fn, g_lo, g_hi, active):
+def _illinois(fn, g_lo, g_hi, active):
     """A root of fn on (0, 1) by Illinois regula falsi, given fn(0) = g_lo, fn(1) = g_hi.
 
     Returns the best point evaluated, to ~1e-12 of the bracket (fn is cheap here).

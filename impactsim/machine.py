@@ -29,16 +29,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from . import forces
-from .integrator import (
-    Interpolant,
-    control_step,
-    crossed,
-    first_true,
-    locate_in_step,
-    newton_to_event,
-    rk_stages,
-    rk_step,
-)
+from .integrator import control_step, crossed, event_in_step, first_true, rk_step
 from .params import Params
 from .phases import (
     APPROACH,
@@ -235,11 +226,10 @@ class _Problem(eqx.Module):
         return _enter(state, phase, s0, v0, L, V, self.coef, self.clamp, self.v_floor)
 
 
-def _end_phase(state: _State, y, t, problem: _Problem) -> _State:
-    """Book the phase that ended at (y, t) on its event and start the next one."""
+def _end_phase(state: _State, y, t, scales: Scales, problem: _Problem) -> _State:
+    """Book the phase (units `scales`) that ended at (y, t) on its event, start the next."""
     coef, clamp, bridge = problem.coef, problem.clamp, problem.bridge
     phase = state.stepper.phase
-    scales = Scales.of(state.L, state.V, coef.ms)
     s, v = y[0] * state.L, y[1] * state.V
     clock_time = jnp.where(phase == IN_CONTACT, _QUARTIC.time(t, None), y[6])
     duration = clock_time * state.L / state.V
@@ -334,20 +324,15 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
         return _conditions(y, args, problem.v_floor)
 
     h = jax.lax.stop_gradient(st.h)
-    ks = jax.lax.stop_gradient(rk_stages(_field, st.y, h, st.k, args))
-    # the conditions read the gap and the speed only: interpolate those two
-    interpolant = Interpolant(st.y, h, ks, components=(0, 1))
     fired = jnp.arange(2) == st.index
-    theta, index = locate_in_step(values, interpolant, st.g, st.g_end, fired, directions, hit)
-    y_theta, _, k_theta = rk_step(_field, st.y, theta * h, st.k, args)
-    y_event, correction = newton_to_event(
-        lambda z: values(z)[index], y_theta, h * k_theta, theta, hit
-    )
-    t_event = st.t + (theta + correction) * h
+    # the conditions read the gap and the speed only: the interpolant keeps those two
+    firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
+    fraction, index, y_event = event_in_step(*firing_step, hit, components=(0, 1))
+    t_event = st.t + fraction * h
     located = dataclasses.replace(
         state, stepper=dataclasses.replace(st, index=index.astype(jnp.int32))
     )
-    ended = _end_phase(located, y_event, t_event, problem)
+    ended = _end_phase(located, y_event, t_event, args[0].scales, problem)
     return jax.tree.map(lambda a, b: jnp.where(hit, a, b), ended, state)
 
 

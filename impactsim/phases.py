@@ -259,7 +259,7 @@ def _scaled_condition(condition):
     return fn
 
 
-BACKENDS = ("rk", "diffrax")
+PHASE_BACKENDS = ("rk", "diffrax")  # the integrators of one phase (`run_phase`)
 
 
 def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
@@ -351,7 +351,7 @@ def run_phase(
     elif backend == "diffrax":
         t, y, fired, steps, result = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
     else:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        raise ValueError(f"backend must be one of {PHASE_BACKENDS}, got {backend!r}")
     return PhaseEnd(
         s=y[0] * L,
         v=y[1] * V,

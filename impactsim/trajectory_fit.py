@@ -34,6 +34,7 @@ from .fitting import (
     _natural,
     _solve,
     _upper,
+    driven_fields,
     residual_noise,
     to_unconstrained,
 )
@@ -215,8 +216,7 @@ class _TrackProblem:
 
     def solve(self, z0, held=None):
         arrays, _ = self.arrays(held)
-        driven = tuple(f for f in FIELDS if f in self.entry_field)
-        args = (arrays, self.statics, self.opts, self.bounces, driven)
+        args = (arrays, self.statics, self.opts, self.bounces, driven_fields(self.entry_field))
         floor = residual_noise(self.opts.rtol, arrays.s, arrays.weight)
         tol = jnp.asarray(max(self.tol, floor), jnp.float64)
         return _solve(_track_residuals, jnp.asarray(z0), args, tol, self.max_steps)
