@@ -14,7 +14,12 @@ from .drop import DropResult, drop, return_map  # noqa: E402
 from .fitting import FitError, FitResult, Prior, fit_return_map  # noqa: E402
 from .impact import ImpactResult, impact  # noqa: E402
 from .params import Params  # noqa: E402
-from .restitution import alpha_closed_form, alpha_from_eps, restitution_of_alpha  # noqa: E402
+from .restitution import (  # noqa: E402
+    EPS_MIN,
+    alpha_closed_form,
+    alpha_from_eps,
+    restitution_of_alpha,
+)
 from .results import RESULTS, SimulationError, check_result  # noqa: E402
 from .returnmap import ReturnMap  # noqa: E402
 from .sensitivity import Sensitivity, sensitivity  # noqa: E402
@@ -49,6 +54,7 @@ __all__ = [
     "closed_forms",
     "forces",
     "impact",
+    "EPS_MIN",
     "alpha_closed_form",
     "alpha_from_eps",
     "restitution_of_alpha",

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .restitution import alpha_from_eps
+from .restitution import EPS_MIN, alpha_from_eps
 
 GEOMETRIES = ("sphere-plate", "sphere-sphere")
 DRAG_LAWS = ("stokes", "schiller-naumann")
@@ -35,7 +35,7 @@ FIELD_RANGES: dict[str, tuple[float | None, bool, float | None, bool, str]] = {
     "rho": (0.0, False, None, False, "kg/m^3"),
     "g": (0.0, True, None, False, "m/s^2"),
     "E_star": (0.0, False, None, False, "Pa"),
-    "eps": (0.0, False, 1.0, True, ""),
+    "eps": (EPS_MIN, True, 1.0, True, ""),  # alpha(eps) is tabulated down to EPS_MIN
     "gamma": (0.0, True, None, False, "N/m"),
     "theta": (0.0, True, math.pi / 2, False, "rad"),
     "Vt": (0.0, True, None, False, "(V / R^3)"),
@@ -87,7 +87,7 @@ class Params(eqx.Module):
     - `rho`: sphere density [kg/m^3].
     - `g`: gravity [m/s^2] (dropped in the sphere-sphere centre-of-mass frame).
     - `E_star`: effective contact modulus [Pa], 1/E* = sum of (1 - nu^2)/E.
-    - `eps`: dry restitution coefficient, in (0, 1].
+    - `eps`: dry restitution coefficient, in [1e-4, 1].
     - `gamma`: liquid surface tension [N/m].
     - `theta`: contact angle [rad], in [0, pi/2).
     - `Vt`: bridge volume V / R^3 (0: a dry contact, no bridge).

@@ -73,3 +73,49 @@ def test_derivative_by_implicit_function_theorem_matches_finite_difference(clamp
     # and forward mode agrees with reverse mode
     fwd = jax.jacfwd(lambda e: im.alpha_from_eps(e, clamp=clamp))(eps)
     assert float(fwd) == pytest.approx(float(grad), rel=1e-12)
+
+
+# eps over the whole tabulated range: log-uniform (the strongly damped end) and uniform
+_RNG = np.random.default_rng(7)
+WIDE_EPS = np.concatenate(
+    [
+        np.exp(_RNG.uniform(np.log(im.EPS_MIN), 0.0, 40)),
+        _RNG.uniform(0.05, 1.0, 40),
+        [im.EPS_MIN, 1.0 - 1e-9],
+    ]
+)
+
+
+def test_tabulated_inverse_is_exact_to_the_ode_over_the_whole_range():
+    # the contact ODE itself (not the Newton that made the table) is the reference
+    alpha = im.alpha_from_eps(jnp.asarray(WIDE_EPS))
+    back = jax.vmap(im.restitution_of_alpha)(alpha)
+    np.testing.assert_allclose(back, WIDE_EPS, rtol=0, atol=2e-13)
+    # and scipy's DOP853, at a few of them (independent integrator and event location)
+    for a, e in list(zip(np.asarray(alpha), WIDE_EPS))[::10]:
+        assert scipy_restitution(a, clamp=True) == pytest.approx(float(e), abs=1e-10)
+
+
+def test_stored_table_is_the_one_the_ode_gives():
+    from impactsim.restitution import _CLAMPED_TABLE, clamped_table
+
+    np.testing.assert_allclose(clamped_table(), np.array(_CLAMPED_TABLE), rtol=0, atol=1e-11)
+
+
+def test_tabulated_derivative_matches_the_implicit_function_theorem():
+    # d alpha / d eps = 1 / eps'(alpha), with eps'(alpha) by forward mode through the ODE
+    eps = jnp.asarray(WIDE_EPS[:-1])
+    grad = jax.vmap(jax.grad(im.alpha_from_eps))(eps)
+    alpha = im.alpha_from_eps(eps)
+    slope = jax.vmap(jax.jacfwd(im.restitution_of_alpha))(alpha)
+    np.testing.assert_allclose(grad, 1.0 / slope, rtol=1e-9)
+
+
+def test_eps_outside_the_table_is_refused():
+    for bad in (0.5 * im.EPS_MIN, 0.0, 1.0 + 1e-12):
+        with pytest.raises(ValueError, match="eps must lie in"):
+            im.alpha_from_eps(bad)
+    # under tracing, NaN (a Params reports it as eps_out_of_range)
+    assert np.isnan(jax.jit(im.alpha_from_eps)(0.5 * im.EPS_MIN))
+    with pytest.raises(ValueError, match="eps"):
+        im.Params(eps=0.5 * im.EPS_MIN)
