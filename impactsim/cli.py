@@ -242,12 +242,11 @@ def cmd_fit(args) -> None:
 
     import numpy as np
 
-    from . import plots
     from .drop import return_map
 
     spec = _fit_spec(args)
     print(f"fitting {spec.title}: free {', '.join(spec.free)}")
-    print("(the first fit in a process compiles the model: about a minute on 2 cores)")
+    print("(the first fit with these options compiles the model: ~30 s on 2 cores, then cached)")
     fit = _run(spec.run)
     print(fit.report())
     out = Path(args.out)
@@ -259,6 +258,8 @@ def cmd_fit(args) -> None:
     (out / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
     written = [out / "result.json"]
     if not args.no_plot:
+        from . import plots  # matplotlib: imported only when a figure is drawn
+
         fitted = fit.params if isinstance(fit.params, dict) else {"data": fit.params}
         curves = {}
         for name, data in fit.data.items():

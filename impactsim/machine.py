@@ -373,6 +373,28 @@ def ledger(
     )
 
 
+def _anchored(state: _State, v_in, coef: Coefficients) -> _State:
+    """`state`, every leaf made to depend on the impact's inputs (at no cost: + 0 x).
+
+    Why: under `vmap`, JAX batches a while loop's body once per round of a fixpoint over
+    which carries are batched, then once more with all of them batched; under `jvp`, the
+    same over which carries have tangents. A carry that starts as a constant (a counter, a
+    zero loss) costs an extra pass over the body, and with loops nested in loops the passes
+    multiply. Starting every carry from a value that is batched (and has a tangent) whenever
+    any input is makes the first pass the last. XLA folds the additions away."""
+    floats = [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)]
+    total = sum(floats)
+    zero = jnp.where(jnp.isfinite(total), 0.0 * total, 0.0)  # 0, also for an infinite input
+    same = zero == zero  # True
+
+    def anchor(x):
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return x + zero.astype(x.dtype)
+        return jnp.where(same, x, x)
+
+    return jax.tree.map(anchor, state)
+
+
 def run_machine(
     params: Params,
     v_in: Scalar,
@@ -455,6 +477,7 @@ def run_machine(
         jnp.where(has_film, film, _overlap_unit(coef, v_in)),
         v_in,
     )
+    state = _anchored(state, v_in, coef)
     state = jax.lax.while_loop(
         lambda s: s.stepper.phase != DONE, lambda s: _round(s, problem), state
     )
