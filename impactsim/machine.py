@@ -373,6 +373,19 @@ def ledger(
     )
 
 
+@jax.custom_jvp
+def _zero_from(x):
+    """0, batched and with a tangent wherever `x` is (see `_anchored`)."""
+    return jnp.where(jnp.isfinite(x), 0.0 * x, 0.0)
+
+
+@_zero_from.defjvp
+def _zero_from_jvp(primals, tangents):
+    # 0 x dx would be NaN where dx is infinite (d s_c / d Vt at a dry Vt = 0)
+    (x,), (dx,) = primals, tangents
+    return _zero_from(x), jnp.where(jnp.isfinite(dx), 0.0 * dx, 0.0)
+
+
 def _anchored(state: _State, v_in, coef: Coefficients) -> _State:
     """`state`, every leaf made to depend on the impact's inputs (at no cost: + 0 x).
 
@@ -383,8 +396,7 @@ def _anchored(state: _State, v_in, coef: Coefficients) -> _State:
     multiply. Starting every carry from a value that is batched (and has a tangent) whenever
     any input is makes the first pass the last. XLA folds the additions away."""
     floats = [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)]
-    total = sum(floats)
-    zero = jnp.where(jnp.isfinite(total), 0.0 * total, 0.0)  # 0, also for an infinite input
+    zero = sum(_zero_from(x) for x in floats)
     same = zero == zero  # True
 
     def anchor(x):
