@@ -4,7 +4,15 @@ Both integrate the same physics (impactsim.reference is an independent numpy/sci
 at the same tolerances, with events, for random impact speeds and bridge volumes. The
 machines are shared and their speed drifts by 2x within minutes, so the two are timed in
 alternating rounds (one JAX batch, then a slice of the scipy loop), and the table gives the
-median of the per-round ratios with their range:
+median of the per-round ratios with their range. Load moves the wall-clock ratio by 2x (XLA's
+threads and scipy's one Python thread suffer differently), so two more figures come with it:
+
+- the ratio of CPU (process) times, both sides (XLA may use both cores for one device);
+- the solver's overhead, free of load: the time per impact over its floor, the number of
+  right-hand-side evaluations it makes (12 new Dopri8 stages per step, accepted or not)
+  times the time of one vmapped evaluation of the machine's force law over the same batch,
+  timed in the same rounds. Event location's evaluations are left out of the floor, so the
+  overhead is an upper bound.
 
     python benchmarks/bench_impact.py [--n 10000] [--n-scipy 200] [--rounds 5] [--devices 2]
 
@@ -31,6 +39,46 @@ def _time(fn, repeats):
         fn()
         best = min(best, time.perf_counter() - start)
     return best
+
+
+def _timed(fn):
+    """(wall, CPU) seconds of one call."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+STAGES_PER_STEP = 12  # Dopri8: 13 stages, the first carried over from the step before
+FIELD_REPEATS = 50
+
+
+def _field_evaluation(n: int):
+    """One vmapped evaluation of the machine's force law, per member: a `fori_loop` of
+    FIELD_REPEATS evaluations over n contact states, each member with its own phase and
+    length scale (so nothing folds at compile time)."""
+    import jax
+    import jax.numpy as jnp
+
+    import impactsim as im
+    from impactsim import machine, phases
+
+    coef = phases.Coefficients.from_params(im.Params())
+
+    def one(y, scale):
+        args = (machine._switches(machine.IN_CONTACT + 0 * scale.astype(int), 1e-5 * scale,
+                                  0.5, coef, True), coef)  # fmt: skip
+
+        def body(_, y):  # feeds the result back: each evaluation depends on the last
+            return y + 1e-30 * machine._field(y, args)
+
+        return jax.lax.fori_loop(0, FIELD_REPEATS, body, y)
+
+    run = jax.jit(jax.vmap(one))
+    y0 = jnp.tile(jnp.asarray([-0.1, -1.0, 0, 0, 0, 0, 0.1]), (n, 1))
+    scale = jnp.linspace(0.5, 1.5, n)
+    y0 = y0 * scale[:, None]
+    jax.block_until_ready(run(y0, scale))
+    return lambda: jax.block_until_ready(run(y0, scale))
 
 
 def _draws(n, seed=0):
@@ -83,13 +131,28 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     # alternate: one batch, then a slice of the scipy loop; the ratio of each pair
     cases, run_scipy = _scipy_cases(n_scipy)
     per_round = len(cases) // rounds
-    jax_s, scipy_s = [], []
+    field = _field_evaluation(n) if devices == 1 else None
+    jax_s, jax_cpu, scipy_s, scipy_cpu, field_s = [], [], [], [], []
     for r in range(rounds):
-        jax_s.append(_time(lambda: jax.block_until_ready(batched(Vt, v_in)), 1) / n)
-        scipy_s.append(run_scipy(cases[r * per_round : (r + 1) * per_round]))
+        wall, cpu = _timed(lambda: jax.block_until_ready(batched(Vt, v_in)))
+        jax_s.append(wall / n)
+        jax_cpu.append(cpu / n)
+        chunk = cases[r * per_round : (r + 1) * per_round]
+        cpu = time.process_time()
+        scipy_s.append(run_scipy(chunk))
+        scipy_cpu.append((time.process_time() - cpu) / len(chunk))
+        if field is not None:
+            field_s.append(_timed(field)[0] / (n * FIELD_REPEATS))
     out["per_impact_s"] = float(np.median(jax_s))
     out["scipy_per_impact_s"] = float(np.median(scipy_s))
     out["ratios"] = [s / j for s, j in zip(scipy_s, jax_s)]
+    out["cpu_ratios"] = [s / j for s, j in zip(scipy_cpu, jax_cpu)]
+    out["cpu_per_impact_s"] = float(np.median(jax_cpu))
+    out["scipy_cpu_per_impact_s"] = float(np.median(scipy_cpu))
+    if field is not None:
+        steps = float(jnp.mean(result.num_steps))
+        out["field_s"] = float(np.median(field_s))
+        out["overheads"] = [j / (steps * STAGES_PER_STEP * f) for j, f in zip(jax_s, field_s)]
     out["stuck"] = int(result.stuck.sum())
     out["steps_mean"] = float(result.num_steps.mean())
     out["steps_max"] = int(result.num_steps.max())
@@ -101,9 +164,7 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
             dyn, static = eqx.partition(p, eqx.is_array)
             return jax.jacfwd(lambda d: im.impact(eqx.combine(d, static), v).v_out)(dyn)
 
-        # ... and w.r.t. the three a fit frees (the other fields' tangents are zero). As
-        # separate arguments: stacked with the batched Vt, eps would be batched too, and
-        # alpha(eps) (a Newton solve through the contact) solved once per impact
+        # ... and w.r.t. the three a fit frees (the other fields' tangents are zero)
         def jac_three(Vt, v):
             def v_out(eps, Vt, delta):
                 return im.impact(params.replace(eps=eps, Vt=Vt, delta=delta), v).v_out
@@ -171,7 +232,20 @@ def main(argv=None):
             f"{min(ratios):>7.0f}-{max(ratios):<6.0f}"
         )
     one = runs[1]
-    print(f"\njit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
+    cpu = one["cpu_ratios"]
+    print(
+        f"\nCPU time, 1 device: {one['cpu_per_impact_s'] * 1e6:.1f} us per impact against scipy "
+        f"{one['scipy_cpu_per_impact_s'] * 1e6:.0f} us: ratio {np.median(cpu):.0f} "
+        f"(range {min(cpu):.0f}-{max(cpu):.0f})"
+    )
+    over = one["overheads"]
+    print(
+        f"solver overhead (load-free): {np.median(over):.2f}x its floor of "
+        f"{one['steps_mean']:.1f} steps x {STAGES_PER_STEP} evaluations x "
+        f"{one['field_s'] * 1e9:.1f} ns per vmapped evaluation (range {min(over):.2f}-"
+        f"{max(over):.2f})"
+    )
+    print(f"jit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
     print(
         f"jacfwd of v_out w.r.t. all {one['jacfwd_inputs']} float fields, over the forward "
         f"pass: {one['jacfwd_over_forward']:.1f}x; w.r.t. eps, Vt, delta: "

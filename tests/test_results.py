@@ -84,7 +84,10 @@ def test_traced_inputs_out_of_range_are_results():
     assert checked(0.8, -1.0) == RESULTS.invalid_speed
     assert checked(1.5, -1.0) == RESULTS.eps_out_of_range  # the parameters come first
     assert checked(0.8, 0.6) == RESULTS.successful
-    with pytest.raises(SimulationError, match=r"Params.eps is outside its allowed range \(0, 1\]"):
+    assert checked(5e-5, 0.6) == RESULTS.eps_out_of_range  # below the tabulated alpha(eps)
+    with pytest.raises(
+        SimulationError, match=r"Params.eps is outside its allowed range \[0.0001, 1\]"
+    ):
         check_result(checked(1.5, 0.6))
     below = jax.jit(lambda H: im.drop(P.replace(h_film=1e-3), H, 2, throw=False).result)
     assert below(5e-4) == RESULTS.below_film
