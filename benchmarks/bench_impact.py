@@ -149,12 +149,11 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     out["cpu_ratios"] = [s / j for s, j in zip(scipy_cpu, jax_cpu)]
     out["cpu_per_impact_s"] = float(np.median(jax_cpu))
     out["scipy_cpu_per_impact_s"] = float(np.median(scipy_cpu))
+    out["stuck"] = int(result.stuck.sum())
+    out["steps_mean"] = steps = float(result.num_steps.mean())
     if field is not None:
-        steps = float(jnp.mean(result.num_steps))
         out["field_s"] = float(np.median(field_s))
         out["overheads"] = [j / (steps * STAGES_PER_STEP * f) for j, f in zip(jax_s, field_s)]
-    out["stuck"] = int(result.stuck.sum())
-    out["steps_mean"] = float(result.num_steps.mean())
     out["steps_max"] = int(result.num_steps.max())
     out["max_ledger"] = float(jnp.max(jnp.abs(result.ledger_residual)))
     if devices == 1:

@@ -1,4 +1,5 @@
-"""Forward- and reverse-mode derivatives through solves that only support forward mode.
+"""Forward- and reverse-mode derivatives through solves that only support forward mode, and
+loop carries that meet JAX's transforms in one pass (`anchored`).
 
 diffrax's `ForwardMode` adjoint differentiates through the solver's while loops in forward
 mode, which is what a Jacobian with few inputs wants (an impact has 14). Reverse mode
@@ -68,3 +69,38 @@ def jacobian_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
 
     wrapped.defjvp(_jvp, symbolic_zeros=True)
     return wrapped
+
+
+@jax.custom_jvp
+def _zero_from(x):
+    """0, batched and with a tangent wherever `x` is (see `anchored`)."""
+    return jnp.where(jnp.isfinite(x), 0.0 * x, 0.0)
+
+
+@_zero_from.defjvp
+def _zero_from_jvp(primals, tangents):
+    # 0 dx would be NaN where dx is infinite (d s_c / d Vt at a dry Vt = 0)
+    (x,), (dx,) = primals, tangents
+    return _zero_from(x), jnp.where(jnp.isfinite(dx), 0.0 * dx, 0.0)
+
+
+def anchored(tree: PyTree, inputs: list) -> PyTree:
+    """`tree` with every leaf made to depend on `inputs` (float arrays), its values unchanged.
+
+    For the initial carry of a while loop. Under `vmap`, JAX batches a loop's body once per
+    round of a fixpoint over which carries are batched, then once more with all of them
+    batched; under `jvp`, the same over which carries have tangents. A carry that starts as
+    a constant (a counter, a zero loss) costs an extra pass over the body, and with loops
+    nested in loops the passes multiply. A carry that starts batched (and with a tangent)
+    whenever any input is makes the first pass the last. The cost is a few operations
+    before the loop, none inside it.
+    """
+    zero = sum(_zero_from(x) for x in inputs)
+    same = zero == zero  # True
+
+    def anchor(x):
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return x + zero.astype(x.dtype)
+        return jnp.where(same, x, x)
+
+    return jax.tree.map(anchor, tree)

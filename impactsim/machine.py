@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from . import forces
+from .autodiff import anchored
 from .integrator import control_step, crossed, event_in_step, first_true, rk_step
 from .params import Params
 from .phases import (
@@ -373,40 +374,6 @@ def ledger(
     )
 
 
-@jax.custom_jvp
-def _zero_from(x):
-    """0, batched and with a tangent wherever `x` is (see `_anchored`)."""
-    return jnp.where(jnp.isfinite(x), 0.0 * x, 0.0)
-
-
-@_zero_from.defjvp
-def _zero_from_jvp(primals, tangents):
-    # 0 x dx would be NaN where dx is infinite (d s_c / d Vt at a dry Vt = 0)
-    (x,), (dx,) = primals, tangents
-    return _zero_from(x), jnp.where(jnp.isfinite(dx), 0.0 * dx, 0.0)
-
-
-def _anchored(state: _State, v_in, coef: Coefficients) -> _State:
-    """`state`, every leaf made to depend on the impact's inputs (at no cost: + 0 x).
-
-    Why: under `vmap`, JAX batches a while loop's body once per round of a fixpoint over
-    which carries are batched, then once more with all of them batched; under `jvp`, the
-    same over which carries have tangents. A carry that starts as a constant (a counter, a
-    zero loss) costs an extra pass over the body, and with loops nested in loops the passes
-    multiply. Starting every carry from a value that is batched (and has a tangent) whenever
-    any input is makes the first pass the last. XLA folds the additions away."""
-    floats = [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)]
-    zero = sum(_zero_from(x) for x in floats)
-    same = zero == zero  # True
-
-    def anchor(x):
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            return x + zero.astype(x.dtype)
-        return jnp.where(same, x, x)
-
-    return jax.tree.map(anchor, state)
-
-
 def run_machine(
     params: Params,
     v_in: Scalar,
@@ -489,7 +456,8 @@ def run_machine(
         jnp.where(has_film, film, _overlap_unit(coef, v_in)),
         v_in,
     )
-    state = _anchored(state, v_in, coef)
+    # every carry batched and with a tangent from the start (see `autodiff.anchored`)
+    state = anchored(state, [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)])
     state = jax.lax.while_loop(
         lambda s: s.stepper.phase != DONE, lambda s: _round(s, problem), state
     )

@@ -224,15 +224,12 @@ def alpha_from_eps(eps: Float[Array, "*batch"], clamp: bool = True) -> Float[Arr
     - `eps`: target restitution coefficient(s), in [EPS_MIN, 1].
     - `clamp`: the contact law's clamp option (see `Params.clamp`).
     """
-    if not isinstance(eps, jax.core.Tracer):
-        values = np.asarray(eps, dtype=np.float64)
-        if not np.all((values >= EPS_MIN) & (values <= 1.0)):
-            raise ValueError(f"eps must lie in [{EPS_MIN:g}, 1], got {eps!r}")
+    given = eps
     eps = jnp.asarray(eps, jnp.float64)
-    if not clamp:
-        # Exact for the unclamped law (tests check it against the scale-free ODE, solved
-        # here and by scipy).
-        alpha = alpha_closed_form(eps)
-    else:
-        alpha = _alpha_tabulated(eps)
-    return jnp.where((eps >= EPS_MIN) & (eps <= 1.0), alpha, jnp.nan)
+    inside = (eps >= EPS_MIN) & (eps <= 1.0)
+    if not isinstance(inside, jax.core.Tracer) and not bool(jnp.all(inside)):
+        raise ValueError(f"eps must lie in [{EPS_MIN:g}, 1], got {given!r}")
+    # Without the clamp the closed form is exact (tests check it against the scale-free
+    # ODE, solved here and by scipy).
+    alpha = _alpha_tabulated(eps) if clamp else alpha_closed_form(eps)
+    return jnp.where(inside, alpha, jnp.nan)
