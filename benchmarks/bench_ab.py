@@ -3,7 +3,8 @@
 One worker process per version (a checkout's folder, e.g. made by `git worktree add
 /tmp/base HEAD~1`), each compiles the same batch of random impacts; then the driver asks them
 for timing rounds in turn (A, B, A, B, ...), so both see the same machine load. The table
-gives the median of the per-round ratios B/A and their range:
+gives the median of the per-round ratios B/A and their range. Each version compiles with the
+XLA options it gives its own programs (`impactsim.compiler_options()`, where it has them):
 
     python benchmarks/bench_ab.py /tmp/base . [--n 10000] [--rounds 7]
 """
@@ -26,7 +27,8 @@ n = int(sys.argv[2])
 p = im.Params()
 rng = np.random.default_rng(0)
 v = jnp.asarray(rng.uniform(0.05, 2.0, n)); Vt = jnp.asarray(rng.uniform(0.0, 0.5, n))
-f = jax.jit(jax.vmap(lambda vt, v: im.impact(p.replace(Vt=vt), v)))
+options = getattr(im, 'compiler_options', dict)() or None  # as the package compiles its own
+f = jax.jit(jax.vmap(lambda vt, v: im.impact(p.replace(Vt=vt), v)), compiler_options=options)
 t = time.perf_counter(); low = f.lower(Vt, v); lower = time.perf_counter() - t
 t = time.perf_counter(); run = low.compile(); compile = time.perf_counter() - t
 out = run(Vt, v)

@@ -7,7 +7,8 @@ table gives the median of `--repeats` runs (the machines are shared: read the sp
     python benchmarks/bench_startup.py [--repeats 3] [--only impact,fit,reproduce,compile,import]
 
 `compile` is the XLA compile of `jit(vmap(impact))` over `--n` impacts in a fresh process with
-the cache off (trace and lower timed apart).
+the cache off (trace and lower timed apart): as a plain `jax.jit` compiles it, and with the
+options impactsim compiles its own programs with (`impactsim.compiler_options()`).
 """
 
 from __future__ import annotations
@@ -46,8 +47,20 @@ v = jnp.asarray(rng.uniform(0.05, 2.0, n)); Vt = jnp.asarray(rng.uniform(0.0, 0.
 f = jax.jit(jax.vmap(lambda vt, v: im.impact(p.replace(Vt=vt), v)))
 t = time.perf_counter(); low = f.lower(Vt, v); lower = time.perf_counter() - t
 t = time.perf_counter(); low.compile(); compile = time.perf_counter() - t
-print(json.dumps(dict(lower=lower, compile=compile)))
+t = time.perf_counter(); low.compile(im.compiler_options()); ours = time.perf_counter() - t
+print(json.dumps(dict(lower=lower, compile=compile, ours=ours)))
 """
+
+
+def im_options() -> str:
+    out = subprocess.run(
+        [sys.executable, "-c", "import impactsim as im; print(im.compiler_options())"],
+        env=_env(None),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return out.stdout.strip()
 
 
 def _env(cache_dir: str | None) -> dict:
@@ -105,9 +118,11 @@ def main() -> None:
                 runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
             lower = [r["lower"] for r in runs]
             compile_ = [r["compile"] for r in runs]
+            ours = [r["ours"] for r in runs]
             print(
                 f"jit(vmap(impact)) over {args.n}: trace+lower {_summary(lower)}, "
-                f"XLA compile {_summary(compile_)}",
+                f"XLA compile {_summary(compile_)}, with impactsim.compiler_options() "
+                f"{_summary(ours)} ({im_options()})",
                 flush=True,
             )
 

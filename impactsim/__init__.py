@@ -10,6 +10,7 @@ from . import cache as _cache  # noqa: E402
 _cache._at_import()  # the persistent compilation cache, unless the user configured one
 
 from . import closed_forms, forces  # noqa: E402
+from .compiler import compiler_options  # noqa: E402
 from .drop import DropResult, drop, return_map  # noqa: E402
 from .fitting import FitError, FitResult, Prior, fit_return_map  # noqa: E402
 from .impact import ImpactResult, impact  # noqa: E402
@@ -52,6 +53,7 @@ __all__ = [
     "sweep",
     "Params",
     "closed_forms",
+    "compiler_options",
     "forces",
     "impact",
     "EPS_MIN",

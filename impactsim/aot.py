@@ -27,7 +27,7 @@ import jax
 import jaxlib
 import numpy as np
 
-from . import cache
+from . import cache, compiler
 
 _SOURCE_HASH: str | None = None
 _LOADED: dict[str, tuple[Callable, list] | None] = {}  # key -> (compiled call, output names)
@@ -68,34 +68,60 @@ def call(name: str, fn: Callable, inputs, static=()):
     leaves, treedef = jax.tree.flatten(inputs)
     leaves = [np.asarray(x) for x in leaves]
     folder = _folder()
-    if folder is None:
-        return fn(inputs)
     key = key_of(name, static, leaves, treedef)
     if key not in _LOADED:
-        try:
-            _LOADED[key] = _load_or_export(folder / key, fn, leaves, treedef)
-        except Exception as error:  # noqa: BLE001 - never fail a call for want of a cache
-            message = f"impactsim: running {name} without an exported program ({error})"
-            warnings.warn(message, stacklevel=3)
-            _LOADED[key] = None
+        if folder is None:  # no cache: compiled here, with impactsim's options all the same
+            _LOADED[key] = (compiler.jit(_flat(fn, treedef, out_names := [])), out_names)
+        else:
+            try:
+                _LOADED[key] = _load_or_export(folder / key, fn, leaves, treedef)
+            except Exception as error:  # noqa: BLE001 - never fail a call for want of a cache
+                message = f"impactsim: running {name} without an exported program ({error})"
+                warnings.warn(message, stacklevel=3)
+                _LOADED[key] = None
     if _LOADED[key] is None:
         return fn(inputs)
     compiled, names = _LOADED[key]
-    return dict(zip(names, compiled(*leaves)))
+    values = compiled(*leaves)
+    return dict(zip(names, values))
+
+
+def _flat(fn, treedef, out_names: list):
+    """`fn` as a function of the input leaves returning a list (the names go to out_names)."""
+
+    def flat(*args):
+        out = fn(jax.tree.unflatten(treedef, args))
+        if not (isinstance(out, dict) and all(isinstance(k, str) for k in out)):
+            raise TypeError("an exported program returns a dict of arrays")
+        out_names[:] = sorted(out)
+        return [out[k] for k in out_names]
+
+    return flat
+
+
+# LAPACK calls jax.export refuses for want of a cross-version guarantee (the fit's QR
+# solves use some). These programs are only ever loaded by the same jaxlib (its version is
+# in the key), so the checks are lifted up front: a refusal costs a second trace (1.3 s of
+# the fit's cold start). A target missing here is found from the refusal.
+_LAPACK_TARGETS = tuple(
+    f"lapack_{kind}{op}_ffi"
+    for kind in "sd"
+    for op in ("geqrf", "orgqr", "ormqr", "geqp3", "potrf", "getrf", "trsm", "gesdd", "syevd")
+)
 
 
 def _export(jitted, specs):
-    """`jax.export` of `jitted`. A program with LAPACK calls (the fit's QR solves) is
-    refused for want of a cross-version guarantee; these programs are only ever loaded by
-    the same jaxlib (its version is in the key), so those checks are lifted, by name."""
-    try:
-        return jax.export.export(jitted)(*specs)
-    except ValueError as error:
-        targets = sorted(set(re.findall(r"custom_call @(\w+)", str(error))))
-        if not targets:
-            raise
-    checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
-    return jax.export.export(jitted, disabled_checks=checks)(*specs)
+    """`jax.export` of `jitted`, with the checks of LAPACK calls lifted (by name)."""
+    targets = list(_LAPACK_TARGETS)
+    while True:
+        checks = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+        try:
+            return jax.export.export(jitted, disabled_checks=checks)(*specs)
+        except ValueError as error:
+            missing = set(re.findall(r"custom_call @(\w+)", str(error))) - set(targets)
+            if not missing:
+                raise
+            targets += sorted(missing)
 
 
 def _load_or_export(path: Path, fn, leaves, treedef):
@@ -104,18 +130,9 @@ def _load_or_export(path: Path, fn, leaves, treedef):
         serialized, names = pickle.loads(blob)
         exported = jax.export.deserialize(bytearray(serialized))
     except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError):
-        out_box = []
-
-        def flat(*args):
-            out = fn(jax.tree.unflatten(treedef, args))
-            if not (isinstance(out, dict) and all(isinstance(k, str) for k in out)):
-                raise TypeError("an exported program returns a dict of arrays")
-            out_box.append(sorted(out))
-            return [out[k] for k in sorted(out)]
-
+        names = []
         specs = [jax.ShapeDtypeStruct(np.shape(x), np.result_type(x)) for x in leaves]
-        exported = _export(jax.jit(flat), specs)
-        names = out_box[-1]
+        exported = _export(jax.jit(_flat(fn, treedef, names)), specs)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".tmp{os.getpid()}")
@@ -123,4 +140,4 @@ def _load_or_export(path: Path, fn, leaves, treedef):
             tmp.replace(path)  # atomic: a concurrent reader sees all of it or nothing
         except OSError:
             pass  # a read-only cache: the program still runs, it is just not kept
-    return jax.jit(exported.call), names
+    return compiler.jit(exported.call), names

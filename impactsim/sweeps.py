@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from . import compiler
 from .drop import _check_drop_params, drop
 from .impact import CHANNELS, check_solver_options, impact
 from .params import FIELD_RANGES, Params, describe_range, in_range
@@ -299,7 +300,8 @@ def _program(spec_key: tuple, size: int, devices: tuple):
     mesh = Mesh(np.asarray(devices), ("points",))
     spread = NamedSharding(mesh, PartitionSpec("points"))
     copies = NamedSharding(mesh, PartitionSpec())
-    return jax.jit(jax.vmap(one, in_axes=(None, 0)), in_shardings=(copies, spread)), spread
+    program = compiler.jit(jax.vmap(one, in_axes=(None, 0)), in_shardings=(copies, spread))
+    return program, spread
 
 
 def _local_devices(count: int) -> tuple:

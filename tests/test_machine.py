@@ -118,14 +118,24 @@ def test_batch_members_in_different_phases_equal_single_runs():
 
     batch = jax.jit(jax.vmap(run))(h_film, Vt, v)
     assert 0 < int(batch.stuck.sum()) < n
+    same_steps = 0
     for i in range(n):
         one = run(float(h_film[i]), float(Vt[i]), float(v[i]))
+        # The batched and the scalar program round differently (vectorised and scalar
+        # math functions differ in the last bit), and about one member in three then takes
+        # a step more or less (an accept decision at the tolerance's edge): with the same
+        # steps the two agree to rounding, with other steps to the solver's tolerance
+        # (measured: 1e-12 and 1.1e-12 relative in v_out, with either XLA code generator)
+        same = int(batch.num_steps[i]) == int(one.num_steps)
+        same_steps += same
+        rel = 1e-12 if same else 1e-10
         for name in OUTPUTS:
             assert float(getattr(batch, name)[i]) == pytest.approx(
-                float(getattr(one, name)), rel=1e-12, abs=1e-12 * float(one.E_in)
-            ), (i, name)
+                float(getattr(one, name)), rel=rel, abs=rel * float(one.E_in)
+            ), (i, name, same)
         # a sum of phase durations: rounding of the batched program shows at ~1e-12
         assert float(batch.t_end[i]) == pytest.approx(float(one.t_end), rel=1e-10)
+    assert same_steps >= n // 2
 
 
 @pytest.mark.parametrize(

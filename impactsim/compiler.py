@@ -1,0 +1,50 @@
+"""XLA options for the programs impactsim compiles itself.
+
+On CPU, the XLA of jaxlib 0.10 (the newest for Python 3.11) has two code generators for
+fused kernels: the MLIR "fusion emitters" (its default) and the older elemental LLVM
+emitters (`xla_cpu_use_fusion_emitters = False`). impactsim's programs are long while loops
+that XLA splits into hundreds of small kernels, and for them the older emitters compile in
+~60 % of the time (the fit's Levenberg-Marquardt program 18.5 -> 11.5 s, `jit(vmap(impact))`
+5.0 -> 3.9 s) at the same run time, with results equal to ~1e-13 (last-bit differences of
+`exp`, `pow`: `benchmarks/README.md` has the measurements). Newer jaxlib has only one
+generator and refuses the option, so it is set only where this XLA accepts it.
+
+The option applies to impactsim's own top-level programs (`impact`, `drop`, `return_map`,
+the fits and the sweeps). A program you jit yourself over impactsim's functions gets it by
+`jax.jit(fn, compiler_options=impactsim.compiler_options())`. An `xla_cpu_use_fusion_emitters`
+in `XLA_FLAGS` is the user's choice and is left alone, and so is any other backend.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import jax
+
+_OPTION = "xla_cpu_use_fusion_emitters"
+
+
+@functools.cache
+def compiler_options() -> dict[str, bool]:
+    """The XLA compile options impactsim uses for its own programs on this installation.
+
+    **Returns:**
+
+    `{"xla_cpu_use_fusion_emitters": False}` on the CPU backend of a jaxlib that knows the
+    option (unless `XLA_FLAGS` sets it), else `{}`. Pass it to `jax.jit(...,
+    compiler_options=...)`.
+    """
+    if jax.default_backend() != "cpu" or _OPTION in os.environ.get("XLA_FLAGS", ""):
+        return {}
+    options = {_OPTION: False}
+    try:  # ~30 ms, once per process: a jaxlib without the option refuses it here
+        jax.jit(lambda x: x + 1, compiler_options=options).lower(1.0).compile()
+    except Exception:  # noqa: BLE001 - jaxlib raises its own runtime error type
+        return {}
+    return options
+
+
+def jit(fn, **kwargs):
+    """`jax.jit(fn, **kwargs)` with impactsim's compile options."""
+    return jax.jit(fn, compiler_options=compiler_options() or None, **kwargs)

@@ -1,0 +1,54 @@
+"""The XLA options of impactsim's own programs (`impactsim.compiler`)."""
+
+import jax
+import jax.numpy as jnp
+import jaxlib
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import compiler
+
+NEW_JAXLIB = tuple(int(p) for p in jaxlib.__version__.split(".")[:2]) >= (0, 11)
+
+
+@pytest.fixture
+def fresh(monkeypatch):
+    compiler.compiler_options.cache_clear()
+    yield monkeypatch
+    compiler.compiler_options.cache_clear()
+
+
+def test_the_older_emitters_where_this_xla_has_them(fresh):
+    fresh.delenv("XLA_FLAGS", raising=False)
+    expected = {} if NEW_JAXLIB else {"xla_cpu_use_fusion_emitters": False}
+    assert im.compiler_options() == expected
+    # the user's own XLA_FLAGS setting wins
+    fresh.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    compiler.compiler_options.cache_clear()
+    assert im.compiler_options() == {}
+
+
+def test_an_option_this_xla_refuses_is_left_out(fresh):
+    # what a newer jaxlib answers for the emitter option: the probe fails, nothing is set
+    fresh.delenv("XLA_FLAGS", raising=False)
+    fresh.setattr(compiler, "_OPTION", "xla_cpu_no_such_option")
+    assert im.compiler_options() == {}
+    program = compiler.jit(lambda x: jnp.sin(x) * 2)
+    np.testing.assert_allclose(program(0.5), 2 * np.sin(0.5), rtol=1e-15)
+
+
+def test_programs_with_and_without_the_option_agree(fresh):
+    fresh.delenv("XLA_FLAGS", raising=False)
+    if not im.compiler_options():
+        pytest.skip("this jaxlib has one CPU code generator")
+    # an impact batch compiled by each generator (they differ in the last bits of exp,
+    # pow, ...): every output within 1e-11, far below the solver's tolerance (1e-10)
+    speeds = jnp.geomspace(0.05, 3.0, 8)
+    batch = jax.jit(jax.vmap(lambda v: im.impact(im.Params(), v, throw=False)))
+    lowered = batch.lower(speeds)
+    fusion = lowered.compile({"xla_cpu_use_fusion_emitters": True})(speeds)
+    older = lowered.compile(im.compiler_options())(speeds)
+    for name in ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_contact"):
+        a, b = np.asarray(getattr(older, name)), np.asarray(getattr(fusion, name))
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.max(np.abs(b)), err_msg=name)
