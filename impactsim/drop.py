@@ -18,7 +18,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from . import aot
 from .flight import _check_method, _fall, _rise
-from .impact import ImpactResult, impact_masked, impact_with_segments
+from .impact import ImpactResult, impact_forward, impact_masked, impact_with_segments
 from .impact import _as_dict as _impact_as_dict
 from .impact import _from_dict as _impact_from_dict
 from .params import Params
@@ -97,6 +97,9 @@ class _Options(eqx.Module):
     max_steps: int = eqx.field(static=True)
     flight: str = eqx.field(static=True)
     segments: bool = eqx.field(static=True, default=False)  # also return impact phases
+    # False: impacts without their custom JVP (forward mode only), for a caller that puts
+    # one `jacobian_jvp` around a whole batch of bounces (the fits)
+    custom_jvp: bool = eqx.field(static=True, default=True)
 
 
 def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
@@ -115,8 +118,10 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps)
     if opts.segments:
         hit, segments = impact_with_segments(params, v_in, masked=~falls, **solver)
-    else:
+    elif opts.custom_jvp:
         hit, segments = impact_masked(params, v_in, ~falls, **solver), None
+    else:
+        hit, segments = impact_forward(params, v_in, ~falls, **solver), None
     bounced = falls & ~hit.stuck
     up = _rise(params, jnp.where(bounced, hit.v_out, v_spare), skip=~bounced, **flight)
     next_apex = jnp.where(bounced, hit.s_end + up.height, 0.0)
@@ -316,9 +321,21 @@ def _return_map_chunked(params: Params, E_n, opts: _Options):
         return jnp.reshape(E_next, shape), jnp.reshape(codes, shape)
     n = flat.size
     padded = jnp.concatenate([flat, jnp.full((-n) % _RETURN_MAP_CHUNK, flat[-1])])
+    dynamic, static = eqx.partition(params, eqx.is_array)
+
+    def chunk(E_n):
+        if not is_concrete(dynamic):
+            return _return_map_jit(params, E_n, opts)
+
+        def run(inputs):  # at top level: a program a later process can load
+            E_next, codes = _return_map_jit(eqx.combine(inputs[0], static), inputs[1], opts)
+            return {"E_next": E_next, "codes": codes}
+
+        out = aot.call("return_map", run, (dynamic, E_n), static=(static, opts))
+        return out["E_next"], out["codes"]
+
     chunks = [
-        _return_map_jit(params, padded[i : i + _RETURN_MAP_CHUNK], opts)
-        for i in range(0, padded.size, _RETURN_MAP_CHUNK)
+        chunk(padded[i : i + _RETURN_MAP_CHUNK]) for i in range(0, padded.size, _RETURN_MAP_CHUNK)
     ]
     E_next = jnp.concatenate([c[0] for c in chunks])[:n]
     codes = jnp.concatenate([c[1] for c in chunks])[:n]

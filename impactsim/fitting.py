@@ -30,6 +30,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import aot
+from .autodiff import jacobian_jvp
 from .drop import _check_drop_params, _check_options, _Options, bounce_from_energy
 from .params import FIELD_RANGES, Params
 from .results import is_concrete
@@ -204,11 +205,17 @@ def _model(z, arrays: _Arrays, statics: dict, opts: _Options, driven: tuple[str,
     Levenberg-Marquardt step is then rejected and shortened, as for any bad trial point.
     """
 
+    forward = dataclasses.replace(opts, custom_jvp=False)
+
     def one(fields, E_n):
-        E_next, code = bounce_from_energy(Params(**fields, **statics), E_n, opts)
+        E_next, code = bounce_from_energy(Params(**fields, **statics), E_n, forward)
         return jnp.where(code == 0, E_next, jnp.nan)
 
-    return jax.vmap(one)(_point_fields(z, arrays, driven), arrays.E_n)
+    def batch(inputs):  # one custom JVP around the batch, none inside it (`impact_forward`)
+        z, arrays = inputs
+        return jax.vmap(one)(_point_fields(z, arrays, driven), arrays.E_n)
+
+    return jacobian_jvp(batch)((z, arrays))
 
 
 def _residuals(z, args):

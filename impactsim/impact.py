@@ -349,6 +349,16 @@ def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> Imp
     return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked)
 
 
+def impact_forward(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
+    """`impact_masked` without the custom JVP: derivatives in forward mode only, through
+    the solver's loop itself. For a caller that puts one `jacobian_jvp` around a whole
+    batch (the fits): JAX then batches the derivative program once, over the tangents,
+    where a custom JVP inside the batch is batched over the tangents and again over the
+    batch (the fit's Jacobian traced in 7.0 s, now 4.5 s: `benchmarks/README.md`)."""
+    out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked)
+    return _result(v_in, out)
+
+
 def check_solver_options(rtol, atol, max_steps) -> None:
     """The solver options of `impact` (and of sweeps built on it), checked eagerly."""
     for name, value in (("rtol", rtol), ("atol", atol)):
