@@ -20,6 +20,7 @@ therefore share one compiled solver per (points, entries) bucket.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -269,11 +270,38 @@ def _solve(residuals, z0, args, tol, max_steps: int) -> _Solution:
     return _Solution(**aot.call("fit", run, inputs, static=(name, rest, max_steps)))
 
 
+@functools.cache
+def _levenberg_marquardt():
+    """optimistix's Levenberg-Marquardt, which also ends when its trust region has shrunk
+    below the tolerance (MINPACK's xtol test; built at trace time only: a process that
+    loads the fit never imports optimistix).
+
+    Why: at an optimum the simulator's residuals jitter by ~rtol from one trial point to
+    the next. optimistix only ends on an accepted step; when the last accepted point was a
+    lucky low of that jitter, every later trial is rejected, the trust region shrinks to
+    nothing and the solve runs to its step budget (seen: a profile refit started at the
+    optimum, 200 steps instead of 6). A trial step below the tolerance after a rejection
+    means no step the tolerance can resolve lowers the cost: the point is converged.
+    """
+    import optimistix as optx
+
+    class LevenbergMarquardt(optx.LevenbergMarquardt):
+        def terminate(self, fn, y, args, options, state, tags):
+            done, result = super().terminate(fn, y, args, options, state, tags)
+            step = jax.tree.map(lambda trial, at: jnp.abs(trial - at), state.y_eval, y)
+            scale = jax.tree.map(lambda at: self.atol + self.rtol * jnp.abs(at), y)
+            tiny = self.norm(jax.tree.map(lambda d, s: d / s, step, scale)) < 1
+            stalled = ~state.first_step & (state.num_steps_since_acceptance > 0) & tiny
+            return done | stalled, result
+
+    return LevenbergMarquardt
+
+
 @eqx.filter_jit
 def _solve_jit(residuals, z0, args, tol, max_steps: int):
     import optimistix as optx  # at trace time only: a process that loads the fit skips it
 
-    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol)
+    solver = _levenberg_marquardt()(rtol=tol, atol=tol)
     sol = optx.least_squares(
         residuals,
         solver,

@@ -11,6 +11,7 @@ import json
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -220,6 +221,39 @@ def test_robust_loss_resists_outliers(clean_maps):
         fit_return_map(spoiled, WATER, free, loss="l1")
 
 
+def _resolved_to_a_micron(z, args):
+    """A model that resolves its value to 1e-6 (as a simulator does to its tolerance): a
+    staircase in value with slope 1; the best plateau is [0.9999995, 1.0000005)."""
+    value = z + jax.lax.stop_gradient(jnp.round(z * 1e6) / 1e6 - z)
+    return value - 1.0000004
+
+
+def _rosenbrock(z, args):
+    return jnp.stack([10 * (z[1] - z[0] ** 2), 1 - z[0]])
+
+
+@pytest.mark.parametrize("z0", [3.0, 0.5, -1.0])
+def test_a_solve_at_the_models_resolution_ends_converged(z0):
+    import optimistix as optx
+
+    # On the best plateau every trial step is rejected (no decrease), so optimistix's own
+    # test, which only runs on accepted steps, spends ~30 steps of a 20-step budget here
+    budget = 20
+    stock = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8)
+    spent = optx.least_squares(
+        _resolved_to_a_micron, stock, jnp.array([z0]), None, max_steps=budget, throw=False
+    )
+    assert spent.result == optx.RESULTS.nonlinear_max_steps_reached
+    # the fits' solver ends once its trust region is below the tolerance, on that plateau
+    sol = fitting._solve(_resolved_to_a_micron, jnp.array([z0]), None, 1e-8, budget)
+    assert int(sol.code) == 0 and int(sol.steps) < budget
+    assert abs(float(sol.z[0]) - 1.0) < 0.5e-6
+    # ... and does not stop early where a descent goes on: Rosenbrock's curved valley
+    valley = fitting._solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-10, 200)
+    assert int(valley.code) == 0
+    np.testing.assert_allclose(np.asarray(valley.z), [1.0, 1.0], atol=1e-8)
+
+
 def test_failures_say_why(clean_maps, monkeypatch):
     data = noisy(WATER_E, clean_maps["water"], seed=1)
     with pytest.raises(FitError, match="captures every bounce"):
@@ -227,8 +261,7 @@ def test_failures_say_why(clean_maps, monkeypatch):
     # A spent step budget. The solver's own report of it, on a cheap problem (Rosenbrock's
     # valley, 2 steps from far away), then its translation into FitError on a real fit
     # (a different fit_steps would compile the simulator's solver again: ~1 min).
-    rosenbrock = lambda z, args: jnp.stack([10 * (z[1] - z[0] ** 2), 1 - z[0]])  # noqa: E731
-    spent = fitting._solve(rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-8, 2)
+    spent = fitting._solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-8, 2)
     assert int(spent.code) == 1 and int(spent.steps) == 2
     real_solve = fitting._Problem.solve
 
