@@ -354,7 +354,7 @@ def impact_forward(params: Params, v_in, masked, *, rtol, atol, max_steps) -> Im
     the solver's loop itself. For a caller that puts one `jacobian_jvp` around a whole
     batch (the fits): JAX then batches the derivative program once, over the tangents,
     where a custom JVP inside the batch is batched over the tangents and again over the
-    batch (the fit's Jacobian traced in 7.0 s, now 4.5 s: `benchmarks/README.md`)."""
+    batch (the fit's Jacobian traced in 7.0 s, now 5.4 s: `benchmarks/README.md`)."""
     out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked)
     return _result(v_in, out)
 
