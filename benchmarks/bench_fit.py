@@ -8,7 +8,10 @@ Jacobians through the JAX simulator, cold (a fresh process: compilation included
 differences) over `impactsim.reference` (solve_ivp, DOP853, events, the same tolerances),
 run in the same process after the JAX fits.
 
-    python benchmarks/bench_fit.py [--warm 5]
+    python benchmarks/bench_fit.py [--warm 5] [--scipy-evaluations N]
+
+The cold fit runs with an empty compilation cache of its own; the warm fits load from it.
+`--scipy-evaluations` caps scipy's model evaluations (a quick check that the script runs).
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -72,7 +77,7 @@ def _reference_next(params, E_n, alpha):
     return m * g * (s_end + float(stokes_apex_height(k, g, out["v_out"], xp=np)))
 
 
-def scipy_fit(data) -> dict:
+def scipy_fit(data, max_evaluations: int | None = None) -> dict:
     from scipy.optimize import least_squares
 
     import impactsim as im
@@ -90,7 +95,7 @@ def scipy_fit(data) -> dict:
 
     z0 = np.array([math.log(0.7 / 0.3), math.log(START["Vt"]), math.log(START["delta"])])
     start = time.perf_counter()
-    sol = least_squares(residuals, z0, method="lm", x_scale="jac")
+    sol = least_squares(residuals, z0, method="lm", x_scale="jac", max_nfev=max_evaluations)
     elapsed = time.perf_counter() - start
     eps, Vt, delta = 1 / (1 + math.exp(-sol.x[0])), math.exp(sol.x[1]), math.exp(sol.x[2])
     return dict(
@@ -105,11 +110,14 @@ def scipy_fit(data) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warm", type=int, default=5, help="warm fits to time")
+    parser.add_argument("--scipy-evaluations", type=int, default=None, help="cap scipy's")
     parser.add_argument("--cold-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.cold_only:
         cold()
         return
+    cache = tempfile.mkdtemp(prefix="bench_fit_cache_")
+    os.environ["IMPACTSIM_CACHE_DIR"] = cache  # empty for the cold fit, inherited by it
     out = subprocess.run(
         [sys.executable, __file__, "--cold-only"], capture_output=True, text=True, check=True
     )
@@ -126,7 +134,7 @@ def main() -> None:
         fit = fit_return_map(data, im.Params(**START), priors={"Vt": PRIOR}, profiles=())
         warm.append(time.perf_counter() - start)
         fits.append(fit)
-    ref = scipy_fit(datasets[1])
+    ref = scipy_fit(datasets[1], args.scipy_evaluations)
     jax_fit = fits[0]
     print("fit of a 15-point return map, eps, Vt, delta free (SYNTHETIC paper-like data)")
     print(f"  {'':<36}{'seconds':>10}{'iterations':>12}")
