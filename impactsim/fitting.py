@@ -31,7 +31,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import aot
-from .autodiff import jacobian_jvp
+from .autodiff import batch_jvp
 from .drop import _check_drop_params, _check_options, _Options, bounce_from_energy
 from .params import FIELD_RANGES, Params
 from .results import is_concrete
@@ -186,8 +186,8 @@ def _point_fields(z, arrays: _Arrays, driven: tuple[str, ...]) -> dict:
     Why the static `driven` (the fields some free entry drives): a field outside it is
     then a constant, not a function of z, so its tangent is a symbolic zero and the
     simulator's Jacobian is taken with respect to the driven fields only
-    (`autodiff.jacobian_jvp`): three columns for a fit of eps, Vt and delta, not one per
-    Params field."""
+    (`autodiff.batch_jvp`): three tangents for a fit of eps, Vt and delta, not one per
+    Params field or per free entry."""
     natural = _natural(z, arrays.upper)
     fields = {}
     for f, name in enumerate(FIELDS):
@@ -213,10 +213,10 @@ def _model(z, arrays: _Arrays, statics: dict, opts: _Options, driven: tuple[str,
         return jnp.where(code == 0, E_next, jnp.nan)
 
     def batch(inputs):  # one custom JVP around the batch, none inside it (`impact_forward`)
-        z, arrays = inputs
-        return jax.vmap(one)(_point_fields(z, arrays, driven), arrays.E_n)
+        fields, E_n = inputs
+        return jax.vmap(one)(fields, E_n)
 
-    return jacobian_jvp(batch)((z, arrays))
+    return batch_jvp(batch)((_point_fields(z, arrays, driven), arrays.E_n))
 
 
 def _residuals(z, args):

@@ -1,12 +1,12 @@
-"""`jacobian_jvp`: every autodiff mode through a function that only supports forward mode,
-differentiating only the inputs whose tangents are not known to be zero."""
+"""`jacobian_jvp` and `batch_jvp`: every autodiff mode through a function that only supports
+forward mode, differentiating only the inputs whose tangents are not known to be zero."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.autodiff import jacobian_jvp
+from impactsim.autodiff import batch_jvp, jacobian_jvp
 
 CALLS = []
 
@@ -66,3 +66,46 @@ def test_no_live_tangent_gives_zero():
     _, tangent = jax.jvp(lambda a: F({**X, "a": jax.lax.stop_gradient(a)})["y"], (0.7,), (1.0,))
     assert float(tangent) == 0.0
     assert not any(any(call) for call in CALLS)
+
+
+def _members(x):
+    """A batch of the while-loop function above (member i reads member i only); `x["k"]`
+    is an integer constant (no tangent)."""
+    plain = {"a": x["a"], "b": x["b"], "c": x["c"] + 0.0 * x["k"]}
+    return jax.vmap(lambda a, b, c: _loop({"a": a, "b": b, "c": c}))(
+        plain["a"], plain["b"], plain["c"]
+    )
+
+
+def test_batch_jvp_equals_plain_forward_and_reverse_mode():
+    n = 5
+    x = {
+        "a": jnp.linspace(0.3, 1.1, n),
+        "b": jnp.linspace(-0.2, 0.4, n),
+        "c": jnp.linspace(-1.5, 0.5, n),
+        "k": jnp.arange(n),
+    }
+    wrapped = batch_jvp(_members)
+    # the chain rule through a map of shared parameters into the members, as a fit's
+    # free entries reach the data points: d/dz of the batch's outputs
+    z = jnp.asarray([0.7, 0.2])
+
+    def through(fn):
+        return lambda z: fn({**x, "a": z[0] * x["a"], "b": z[1] + x["b"]})["z"]
+
+    jac = jax.jacfwd(through(wrapped))(z)
+    expected = jax.jacfwd(through(_members))(z)  # JAX's own JVP of the loop
+    np.testing.assert_allclose(jac, expected, rtol=1e-12, atol=1e-14)
+    # reverse mode works on the wrapped batch (its tangent rule is linear)
+    grad = jax.grad(lambda z: jnp.sum(through(wrapped)(z) ** 2))(z)
+    np.testing.assert_allclose(grad, 2 * through(_members)(z) @ expected, rtol=1e-12)
+    # central differences, an independent check of both
+    h = 1e-6
+    fd = np.stack(
+        [
+            (through(_members)(z + h * e) - through(_members)(z - h * e)) / (2 * h)
+            for e in np.eye(2)
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-9)
