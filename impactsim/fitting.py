@@ -244,7 +244,9 @@ class _Solution(eqx.Module):
     residuals: Float[Array, " rows"]  # as minimised (robust)
     jacobian: Float[Array, "rows entries"]
     steps: Int[Array, ""]
-    code: Int[Array, ""]  # 0 converged, 1 step budget spent, 2 non-finite, 3 other
+    # 0 converged, 1 step budget spent, 2 non-finite, 3 other, 4 stopped by the trust-region
+    # test (no step the tolerance resolves lowers the cost: converged if stationary)
+    code: Int[Array, ""]
 
 
 def _solve(residuals, z0, args, tol, max_steps: int) -> _Solution:
@@ -312,13 +314,15 @@ def _solve_jit(residuals, z0, args, tol, max_steps: int):
         throw=False,
     )
     info = sol.state.f_info  # residuals and Jacobian at the last accepted point, sol.value
+    successful = sol.result == optx.RESULTS.successful
     code = jnp.select(
         [
-            sol.result == optx.RESULTS.successful,
+            successful & ~sol.state.terminate,  # ended by the trust-region test alone
+            successful,
             sol.result == optx.RESULTS.nonlinear_max_steps_reached,
             sol.result == optx.RESULTS.nonfinite,
         ],
-        [0, 1, 2],
+        [4, 0, 1, 2],
         3,
     )
     jac = info.jac.as_matrix()
@@ -813,7 +817,7 @@ class FitResult(eqx.Module):
                 sol = problem.solve(z, held={name: float(values[i])})
                 r = np.asarray(sol.residuals)  # the cost the fit minimises
                 chi2[i] = float(np.sum(r**2))
-                ok[i] = int(sol.code) == 0 and np.all(np.isfinite(r))
+                ok[i] = _settled(sol, len(self.names)) and np.all(np.isfinite(r))
                 if ok[i]:
                     z = np.asarray(sol.z)
         total_min = self.cost
@@ -972,6 +976,16 @@ def _gauss_newton_gain(J: np.ndarray, r: np.ndarray) -> float:
     return float(np.sum((U.T @ r) ** 2))
 
 
+def _settled(sol: _Solution, k: int) -> bool:
+    """Converged, or stopped (step budget, trust-region test) where chi^2 is stationary."""
+    code = int(sol.code)
+    if code == 0:
+        return True
+    J, r = np.asarray(sol.jacobian)[:, :k], np.asarray(sol.residuals)
+    finite = np.all(np.isfinite(J)) and np.all(np.isfinite(r))
+    return code in (1, 4) and bool(finite) and _gauss_newton_gain(J, r) < STATIONARY_CHI2
+
+
 def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     k = len(problem.names)
     n = problem.num_points()
@@ -991,11 +1005,17 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     model = problem.model_values(r[:n])
     if not np.any(J[:n, :k]):
         raise FitError(problem.no_gradient_message)
-    stationary = code == 1 and _gauss_newton_gain(J[:, :k], r_min) < STATIONARY_CHI2
+    stationary = code in (1, 4) and _gauss_newton_gain(J[:, :k], r_min) < STATIONARY_CHI2
     if code == 1 and not stationary:
         raise FitError(
             f"no convergence within {problem.max_steps} Levenberg-Marquardt steps; "
             "raise fit_steps or start nearer the optimum"
+        )
+    if code == 4 and not stationary:
+        raise FitError(
+            "the fit stopped where no step the solver's tolerance resolves lowers chi^2, "
+            "although a Gauss-Newton step would (the model may fail just beyond this "
+            "point); start elsewhere or check the data"
         )
     if code == 2:
         raise FitError("the model gave non-finite values during the fit")

@@ -244,13 +244,18 @@ def test_a_solve_at_the_models_resolution_ends_converged(z0):
         _resolved_to_a_micron, stock, jnp.array([z0]), None, max_steps=budget, throw=False
     )
     assert spent.result == optx.RESULTS.nonlinear_max_steps_reached
-    # the fits' solver ends once its trust region is below the tolerance, on that plateau
+    # the fits' solver ends once its trust region is below the tolerance, on that plateau,
+    # and says so (code 4): the fit then stands if chi^2 is stationary there, as it is
     sol = fitting._solve(_resolved_to_a_micron, jnp.array([z0]), None, 1e-8, budget)
-    assert int(sol.code) == 0 and int(sol.steps) < budget
+    assert int(sol.code) == 4 and int(sol.steps) < budget
     assert abs(float(sol.z[0]) - 1.0) < 0.5e-6
+    assert fitting._settled(sol, 1)
+    # ... not where a Gauss-Newton step would still lower it (a failure boundary, say)
+    away = eqx.tree_at(lambda s: s.residuals, sol, sol.residuals + 10.0 * sol.jacobian[:, 0])
+    assert not fitting._settled(away, 1)
     # ... and does not stop early where a descent goes on: Rosenbrock's curved valley
     valley = fitting._solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-10, 200)
-    assert int(valley.code) == 0
+    assert int(valley.code) in (0, 4) and fitting._settled(valley, 2)
     np.testing.assert_allclose(np.asarray(valley.z), [1.0, 1.0], atol=1e-8)
 
 
