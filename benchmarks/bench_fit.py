@@ -17,9 +17,11 @@ The cold fit runs with an empty compilation cache of its own; the warm fits load
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -117,6 +119,7 @@ def main() -> None:
         cold()
         return
     cache = tempfile.mkdtemp(prefix="bench_fit_cache_")
+    atexit.register(shutil.rmtree, cache, True)
     os.environ["IMPACTSIM_CACHE_DIR"] = cache  # empty for the cold fit, inherited by it
     out = subprocess.run(
         [sys.executable, __file__, "--cold-only"], capture_output=True, text=True, check=True

@@ -64,11 +64,14 @@ def call(name: str, fn: Callable, inputs, static=()):
     """`fn(inputs)` through an exported program, loaded from disk when a previous process
     made it. `inputs`: a pytree of concrete arrays; `fn` must return a flat dict of arrays
     (its structure is stored with the program); `static`: everything else `fn` depends on
-    (a deterministic repr: options, static fields)."""
+    (a deterministic repr: options, static fields; a closure's captured values are not
+    seen, so `fn` must be the same function for the same `name` and `static`). With the
+    cache off, the program is compiled in this process only (once per key), with the
+    same compile options."""
     leaves, treedef = jax.tree.flatten(inputs)
     leaves = [np.asarray(x) for x in leaves]
     folder = _folder()
-    key = key_of(name, static, leaves, treedef)
+    key = key_of(name, static, leaves, treedef) + ("-direct" if folder is None else "")
     if key not in _LOADED:
         if folder is None:  # no cache: compiled here, with impactsim's options all the same
             _LOADED[key] = (compiler.jit(_flat(fn, treedef, out_names := [])), out_names)
