@@ -21,6 +21,7 @@ RUNS = [
     ("bench_fit_program.py", "--repeats 1", "residuals + Jacobian"),
     ("bench_fit.py", "--warm 1 --scipy-evaluations 2", "scipy least_squares"),
     ("bench_workers.py", "--workers 1", "empty cache"),
+    ("bench_random_params.py", "--n 8", "parameter sets"),
 ]
 
 
