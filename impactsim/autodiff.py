@@ -40,35 +40,13 @@ def jacobian_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
     tangent, not through every input (JAX hands the rule symbolic zeros for the rest).
     """
 
-    @jax.custom_jvp
-    def wrapped(x):
-        return fn(x)
-
-    def _jvp(primals, tangents):
-        (x,), (dx,) = primals, tangents
-        leaves, treedef = jax.tree.flatten(x)
-        d_leaves = treedef.flatten_up_to(dx)
-        live = [i for i, d in enumerate(d_leaves) if not isinstance(d, SymbolicZero)]
-
-        def value_twice(live_leaves):
-            full = list(leaves)
-            for i, leaf in zip(live, live_leaves):
-                full[i] = leaf
-            y = fn(jax.tree.unflatten(treedef, full))
-            return y, y
-
-        if not live:
-            y = fn(x)
-            return y, jax.tree.map(jnp.zeros_like, y)
-        jac, y = jax.jacfwd(value_twice, has_aux=True)([leaves[i] for i in live])
+    def rule(value, live_leaves, live_tangents):
+        jac, y = jax.jacfwd(lambda v: (value(v),) * 2, has_aux=True)(live_leaves)
         y_def = jax.tree.structure(y)
-        jac_leaves = y_def.flatten_up_to(jac)
-        live_tangents = [d_leaves[i] for i in live]
-        dy = [_apply_jacobian(j, live_tangents) for j in jac_leaves]
+        dy = [_apply_jacobian(j, live_tangents) for j in y_def.flatten_up_to(jac)]
         return y, jax.tree.unflatten(y_def, dy)
 
-    wrapped.defjvp(_jvp, symbolic_zeros=True)
-    return wrapped
+    return _with_rule(fn, rule)
 
 
 def batch_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
@@ -95,6 +73,30 @@ def batch_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
     tangents and again over the members (the fit's Jacobian traced 7.0 -> 5.4 s).
     """
 
+    def rule(value, live_leaves, live_tangents):
+        # basis k: ones for every member of live leaf k, zeros for the others
+        basis = [
+            jnp.eye(len(live_leaves), dtype=leaf.dtype)[:, k, None] * jnp.ones_like(leaf)
+            for k, leaf in enumerate(live_leaves)
+        ]
+        y, per_leaf = jax.vmap(lambda b: jax.jvp(value, (live_leaves,), (b,)), out_axes=(None, 0))(
+            basis
+        )
+
+        def apply(d):  # d: (live leaves, n, ...) -> sum_k d[k] dx_k
+            ones = (1,) * (d.ndim - 2)
+            return sum(d[k] * jnp.reshape(t, t.shape + ones) for k, t in enumerate(live_tangents))
+
+        return y, jax.tree.map(apply, per_leaf)
+
+    return _with_rule(fn, rule)
+
+
+def _with_rule(fn, rule):
+    """`fn` under a custom JVP `rule(value, live_leaves, live_tangents) -> (y, dy)`, where
+    `value(live_leaves)` is `fn` of the input with its live leaves replaced (the leaves whose
+    tangents are not symbolic zeros). With no live leaf the tangent is zero."""
+
     @jax.custom_jvp
     def wrapped(x):
         return fn(x)
@@ -114,24 +116,7 @@ def batch_jvp(fn: Callable[[PyTree], PyTree]) -> Callable[[PyTree], PyTree]:
                 full[i] = leaf
             return fn(jax.tree.unflatten(treedef, full))
 
-        live_leaves = [leaves[i] for i in live]
-        # basis k: ones for every member of live leaf k, zeros for the others
-        basis = [
-            jnp.eye(len(live), dtype=leaf.dtype)[:, k, None] * jnp.ones_like(leaf)
-            for k, leaf in enumerate(live_leaves)
-        ]
-        y, per_leaf = jax.vmap(lambda b: jax.jvp(value, (live_leaves,), (b,)), out_axes=(None, 0))(
-            basis
-        )
-
-        def apply(d):  # d: (live leaves, n, ...) -> sum_k d[k] dx_k
-            terms = [
-                d[k] * jnp.reshape(d_leaves[i], d_leaves[i].shape + (1,) * (d.ndim - 2))
-                for k, i in enumerate(live)
-            ]
-            return sum(terms)
-
-        return y, jax.tree.map(apply, per_leaf)
+        return rule(value, [leaves[i] for i in live], [d_leaves[i] for i in live])
 
     wrapped.defjvp(_jvp, symbolic_zeros=True)
     return wrapped
