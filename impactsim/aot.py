@@ -23,6 +23,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jaxlib
 import numpy as np
@@ -85,8 +86,18 @@ def call(name: str, fn: Callable, inputs, static=()):
     if _LOADED[key] is None:
         return fn(inputs)
     compiled, names = _LOADED[key]
-    values = compiled(*leaves)
-    return dict(zip(names, values))
+    return dict(zip(names, compiled(*leaves)))
+
+
+def call_with_params(name: str, fn: Callable, params, *args, static=()):
+    """`call` for `fn(params, *args)` (a dict of arrays): the arrays of the `Params` are
+    the program's inputs, with `args`; its static fields join `static` in the key."""
+    dynamic, fixed = eqx.partition(params, eqx.is_array)
+
+    def run(inputs):
+        return fn(eqx.combine(inputs[0], fixed), *inputs[1:])
+
+    return call(name, run, (dynamic, *args), static=(fixed, static))
 
 
 def _flat(fn, treedef, out_names: list):

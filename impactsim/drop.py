@@ -98,7 +98,7 @@ class _Options(eqx.Module):
     flight: str = eqx.field(static=True)
     segments: bool = eqx.field(static=True, default=False)  # also return impact phases
     # False: impacts without their custom JVP (forward mode only), for a caller that puts
-    # one `jacobian_jvp` around a whole batch of bounces (the fits)
+    # one custom JVP around a whole batch of bounces (the fits: `autodiff.batch_jvp`)
     custom_jvp: bool = eqx.field(static=True, default=True)
 
 
@@ -257,14 +257,11 @@ def drop(
     request = _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight)
     if is_concrete(request[:2]):  # at top level: a program a later process can load
         params, H0, bounces, opts = request
-        dynamic, static = eqx.partition(params, eqx.is_array)
 
-        def run(inputs):
-            return _drop_as_dict(
-                _drop_jit(eqx.combine(inputs[0], static), inputs[1], bounces, opts)
-            )
+        def run(params, H0):
+            return _drop_as_dict(_drop_jit(params, H0, bounces, opts))
 
-        out = aot.call("drop", run, (dynamic, H0), static=(static, bounces, opts))
+        out = aot.call_with_params("drop", run, params, H0, static=(bounces, opts))
         result = _drop_from_dict(out)
     else:
         result = _drop_jit(*request)
@@ -321,17 +318,16 @@ def _return_map_chunked(params: Params, E_n, opts: _Options):
         return jnp.reshape(E_next, shape), jnp.reshape(codes, shape)
     n = flat.size
     padded = jnp.concatenate([flat, jnp.full((-n) % _RETURN_MAP_CHUNK, flat[-1])])
-    dynamic, static = eqx.partition(params, eqx.is_array)
+
+    def as_dict(params, E_n):
+        E_next, codes = _return_map_jit(params, E_n, opts)
+        return {"E_next": E_next, "codes": codes}
 
     def chunk(E_n):
-        if not is_concrete(dynamic):
+        if not is_concrete(params):
             return _return_map_jit(params, E_n, opts)
-
-        def run(inputs):  # at top level: a program a later process can load
-            E_next, codes = _return_map_jit(eqx.combine(inputs[0], static), inputs[1], opts)
-            return {"E_next": E_next, "codes": codes}
-
-        out = aot.call("return_map", run, (dynamic, E_n), static=(static, opts))
+        # at top level: a program a later process can load
+        out = aot.call_with_params("return_map", as_dict, params, E_n, static=opts)
         return out["E_next"], out["codes"]
 
     chunks = [

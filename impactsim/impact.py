@@ -351,10 +351,11 @@ def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> Imp
 
 def impact_forward(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
     """`impact_masked` without the custom JVP: derivatives in forward mode only, through
-    the solver's loop itself. For a caller that puts one `jacobian_jvp` around a whole
-    batch (the fits): JAX then batches the derivative program once, over the tangents,
-    where a custom JVP inside the batch is batched over the tangents and again over the
-    batch (the fit's Jacobian traced in 7.0 s, now 5.4 s: `benchmarks/README.md`)."""
+    the solver's loop itself. For a caller that puts one custom JVP around a whole batch
+    (the fits, `autodiff.batch_jvp`): JAX then batches the derivative program once, over
+    the tangents, where a custom JVP inside the batch is batched over the tangents and
+    again over the batch (the fit's Jacobian traced in 7.0 s, now 5.4 s:
+    `benchmarks/README.md`)."""
     out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked)
     return _result(v_in, out)
 
@@ -423,13 +424,11 @@ def impact(
     v_in = jnp.asarray(v_in, jnp.float64)
     options = (rtol, atol, max_steps, backend)
     if is_concrete((params, v_in)):  # at top level: a program a later process can load
-        dynamic, static = eqx.partition(params, eqx.is_array)
-
-        def run(inputs):
-            hit = _impact_jit(eqx.combine(inputs[0], static), inputs[1], *options)
-            return _as_dict(hit)
-
-        result = _from_dict(aot.call("impact", run, (dynamic, v_in), static=(static, options)))
+        out = aot.call_with_params(
+            "impact", lambda p, v: _as_dict(_impact_jit(p, v, *options)), params, v_in,
+            static=options,
+        )  # fmt: skip
+        result = _from_dict(out)
     else:
         result = _impact_jit(params, v_in, *options)
     if throw:
