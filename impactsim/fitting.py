@@ -1005,7 +1005,7 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
     model = problem.model_values(r[:n])
     if not np.any(J[:n, :k]):
         raise FitError(problem.no_gradient_message)
-    stationary = code in (1, 4) and _gauss_newton_gain(J[:, :k], r_min) < STATIONARY_CHI2
+    stationary = code != 0 and _settled(sol, k)  # stopped, but where chi^2 is stationary
     if code == 1 and not stationary:
         raise FitError(
             f"no convergence within {problem.max_steps} Levenberg-Marquardt steps; "
