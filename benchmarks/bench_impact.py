@@ -52,13 +52,6 @@ STAGES_PER_STEP = 12  # Dopri8: 13 stages, the first carried over from the step 
 FIELD_REPEATS = 50
 
 
-def _options():
-    """The XLA options impactsim compiles its own programs with (`impactsim.compiler`)."""
-    import impactsim as im
-
-    return im.compiler_options() or None
-
-
 def _field_evaluation(n: int):
     """One vmapped evaluation of the machine's force law, per member: a `fori_loop` of
     FIELD_REPEATS evaluations over n contact states, each member with its own phase and
@@ -67,7 +60,7 @@ def _field_evaluation(n: int):
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim import machine, phases
+    from impactsim import compiler, machine, phases
 
     coef = phases.Coefficients.from_params(im.Params())
 
@@ -80,7 +73,7 @@ def _field_evaluation(n: int):
 
         return jax.lax.fori_loop(0, FIELD_REPEATS, body, y)
 
-    run = jax.jit(jax.vmap(one), compiler_options=_options())
+    run = compiler.jit(jax.vmap(one))
     y0 = jnp.tile(jnp.asarray([-0.1, -1.0, 0, 0, 0, 0, 0.1]), (n, 1))
     scale = jnp.linspace(0.5, 1.5, n)
     y0 = y0 * scale[:, None]
@@ -119,6 +112,7 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     import impactsim as im
+    from impactsim import compiler  # impactsim's own compile options
 
     params = im.Params()
     v_in, Vt = (jnp.asarray(x) for x in _draws(n))
@@ -126,7 +120,7 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     def one(Vt, v):
         return im.impact(params.replace(Vt=Vt), v)
 
-    batched = jax.jit(jax.vmap(one), compiler_options=_options())
+    batched = compiler.jit(jax.vmap(one))
     out = {}
     if devices > 1:
         mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
@@ -178,11 +172,11 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
             return jax.jacfwd(v_out, argnums=(0, 1, 2))(params.eps, Vt, params.delta)
 
         m = min(n, 2000)
-        jac = jax.jit(jax.vmap(jac_one), compiler_options=_options())
+        jac = compiler.jit(jax.vmap(jac_one))
         jax.block_until_ready(jac(Vt[:m], v_in[:m]))
-        jac3 = jax.jit(jax.vmap(jac_three), compiler_options=_options())
+        jac3 = compiler.jit(jax.vmap(jac_three))
         jax.block_until_ready(jac3(Vt[:m], v_in[:m]))
-        fwd = jax.jit(jax.vmap(one), compiler_options=_options())
+        fwd = compiler.jit(jax.vmap(one))
         jax.block_until_ready(fwd(Vt[:m], v_in[:m]))
         t_jac = _time(lambda: jax.block_until_ready(jac(Vt[:m], v_in[:m])), 2)
         t_jac3 = _time(lambda: jax.block_until_ready(jac3(Vt[:m], v_in[:m])), 2)
