@@ -3,9 +3,11 @@
 The program every Levenberg-Marquardt step of `impactsim fit fits/paper-like/fit.toml`
 evaluates (16 padded points, eps, Vt and delta free): the residuals and their Jacobian by
 `jax.linearize`, as optimistix computes them, in a fresh process with the compilation cache
-off, and beside it the residuals alone:
+off, and beside it the residuals alone; each compiled with impactsim's own options
+(`impactsim.compiler_options()`) and, where this jaxlib has a second code generator, with
+its default one:
 
-    python benchmarks/bench_fit_program.py [--repeats 7]
+    python benchmarks/bench_fit_program.py [--repeats 7] [--generator both|package|default]
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from impactsim import fitting  # noqa: E402
+from impactsim import compiler_options, fitting  # noqa: E402
 from impactsim.fitfile import load_fit_file  # noqa: E402
 
 FIT_FILE = Path(__file__).resolve().parent.parent / "fits" / "paper-like" / "fit.toml"
@@ -31,7 +33,19 @@ FIT_FILE = Path(__file__).resolve().parent.parent / "fits" / "paper-like" / "fit
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument(
+        "--generator",
+        choices=("both", "package", "default"),
+        default="both",
+        help="compile with impactsim's options, jaxlib's default code generator, or both",
+    )
     args = parser.parse_args()
+    package = compiler_options()
+    generators = {"package": package or None}
+    if package:  # this jaxlib has a second generator: its default, for comparison
+        generators["default"] = {option: True for option in package}
+    if args.generator != "both":
+        generators = {args.generator: generators.get(args.generator, package or None)}
     spec = load_fit_file(FIT_FILE)
     problem = fitting._build_problem(
         spec.data, spec.params, spec.free, spec.shared, spec.priors, 1e-10, 1e-10, 16384,
@@ -55,19 +69,21 @@ def main() -> None:
         start = time.perf_counter()
         lowered = jax.jit(fn).lower(z0, arrays)
         traced = time.perf_counter() - start
-        start = time.perf_counter()
-        compiled = lowered.compile()
-        compile_s = time.perf_counter() - start
-        jax.block_until_ready(compiled(z0, arrays))
-        runs = []
-        for _ in range(args.repeats):
+        for generator, options in generators.items():
             start = time.perf_counter()
+            compiled = lowered.compile(options)
+            compile_s = time.perf_counter() - start
             jax.block_until_ready(compiled(z0, arrays))
-            runs.append(time.perf_counter() - start)
-        print(
-            f"{name:<22} trace+lower {traced:5.1f} s  compile {compile_s:5.1f} s  "
-            f"run {np.median(runs) * 1e3:6.2f} ms (median of {args.repeats})"
-        )
+            runs = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                jax.block_until_ready(compiled(z0, arrays))
+                runs.append(time.perf_counter() - start)
+            print(
+                f"{name:<22} trace+lower {traced:5.1f} s  {generator:<8} compile "
+                f"{compile_s:5.1f} s  run {np.median(runs) * 1e3:6.2f} ms "
+                f"(median of {args.repeats})"
+            )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ RUNS = [
     ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
     ("bench_sweep.py", "--sizes 100 --devices 1 --scaling-size 100 --n-scipy 2", "impacts/s"),
     ("bench_startup.py", "--only import,compile --repeats 1 --n 8", "XLA compile"),
-    ("bench_fit_program.py", "--repeats 1", "residuals + Jacobian"),
+    ("bench_fit_program.py", "--repeats 1 --generator package", "residuals + Jacobian"),
     ("bench_fit.py", "--warm 1 --scipy-evaluations 2", "scipy least_squares"),
     ("bench_workers.py", "--workers 1", "empty cache"),
     ("bench_random_params.py", "--n 8", "parameter sets"),
