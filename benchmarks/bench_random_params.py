@@ -1,13 +1,22 @@
 """How many valid parameter sets an impact finishes: a seeded draw over wide physical ranges.
 
-Each set goes through `jax.jit(impact)` (one program, the parameters as inputs) with
-`throw=False`; the table counts the result codes, with and without a liquid film, and the
-impacts whose energy ledger is open by more than 1e-8 of E_in. The ranges (log-uniform
-unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_star 1e7-4e11 Pa, eps 0.05-1, gamma
-0.005-0.5 N/m, theta 0-1.5 rad (uniform), Vt 0 (a fifth) or 1e-4-2, eta 1e-4-1 Pa s, delta
-1 nm-100 um, h_film 0 (half) or 0.1-100 um, v_in 1 mm/s-20 m/s.
+All sets go through one `jax.jit(jax.vmap(impact))` program (the parameters as inputs,
+`throw=False`, in chunks); the table counts the result codes, with and without a liquid
+film and among the films that creep (`phases.creep_stiffness` above `CREEP_STIFFNESS`: the
+stiff integrator's), the solver steps, and the energy ledger's residual: over E_in, and over
+the largest energy in the balance (a fine grain's bridge can do far more work than E_in
+when it pulls the grain into the plate; the ledger is only as exact as its largest term).
+The ranges (log-uniform unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_star
+1e7-4e11 Pa, eps 0.05-1, gamma 0.005-0.5 N/m, theta 0-1.5 rad (uniform), Vt 0 (a fifth) or
+1e-4-2, eta 1e-4-1 Pa s, delta 1 nm-100 um, h_film 0 (half) or 0.1-100 um, v_in 1 mm/s-20 m/s.
 
-    python benchmarks/bench_random_params.py [--n 400] [--seed 0]
+    python benchmarks/bench_random_params.py [--n 10000] [--seed 0] [--reference 200]
+        [--stiff-cost] [--gradients 500] [--geometry sphere-plate|sphere-sphere]
+
+`--reference K`: K of the film cases against scipy's Radau (a stiff method) at the same
+tolerance. `--stiff-cost`: a batch of 10^4 impacts without a film, timed beside the same
+batch with 1 % of it replaced by creeping grains (medians of 3). `--gradients K`: forward
+derivatives of every output by (eta, delta, h_film, v_in) for K sets, all finite?
 """
 
 from __future__ import annotations
@@ -16,6 +25,9 @@ import argparse
 import time
 
 import numpy as np
+
+FIELDS = ("R", "rho", "E_star", "eps", "gamma", "theta", "Vt", "eta", "delta", "h_film")
+OUTPUTS = ("E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_end", "v_out")
 
 
 def draw(n: int, seed: int) -> tuple[dict, np.ndarray]:
@@ -39,36 +51,178 @@ def draw(n: int, seed: int) -> tuple[dict, np.ndarray]:
     return fields, log_uniform(1e-3, 20)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=400)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+def run_batch(
+    fields: dict, speeds: np.ndarray, chunk: int = 2000, geometry: str = "sphere-plate"
+) -> dict:
+    """Every set through one vmapped program: a dict of numpy arrays (outputs, code, creep)."""
     import jax
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim.results import RESULTS, code_of, message_of
+    from impactsim.phases import CREEP_STIFFNESS, Coefficients, creep_stiffness
+    from impactsim.results import code_of
 
-    fields, speeds = draw(args.n, args.seed)
-    run = jax.jit(lambda f, v: im.impact(im.Params(**f), v, throw=False))
-    codes, ledger = np.zeros(args.n, int), np.full(args.n, np.nan)
-    start = time.perf_counter()
-    for i in range(args.n):
-        out = run({k: jnp.asarray(x[i]) for k, x in fields.items()}, jnp.asarray(speeds[i]))
-        codes[i] = int(code_of(out.result))
-        if codes[i] == int(code_of(RESULTS.successful)):
-            ledger[i] = abs(float(out.ledger_residual))
-    elapsed = time.perf_counter() - start
+    def one(f, v):
+        params = im.Params(geometry=geometry, **f)
+        out = im.impact(params, v, throw=False)
+        creeps = (params.h_film > 0) & (
+            creep_stiffness(Coefficients.from_params(params), 1e-6 * v) > CREEP_STIFFNESS
+        )
+        values = {k: getattr(out, k) for k in OUTPUTS + ("E_in", "num_steps", "stuck")}
+        return dict(values, code=code_of(out.result), creeps=creeps)
+
+    program = jax.jit(jax.vmap(one))
+    n = len(speeds)
+    parts = []
+    for start in range(0, n, chunk):
+        idx = np.arange(start, min(start + chunk, n))
+        idx = np.pad(idx, (0, chunk - len(idx)), mode="edge")  # one program for every chunk
+        batch = {k: jnp.asarray(fields[k][idx]) for k in FIELDS}
+        parts.append(jax.tree.map(np.asarray, program(batch, jnp.asarray(speeds[idx]))))
+    out = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+    terms = np.stack([np.abs(out[k]) for k in ("E_in", "E_out") + OUTPUTS[1:5]])
+    residual = out["E_in"] - out["E_out"] - sum(out[k] for k in OUTPUTS[1:5])
+    out["ledger_E_in"] = np.abs(residual) / out["E_in"]
+    out["ledger_largest"] = np.abs(residual) / terms.max(axis=0)
+    return out
+
+
+def report(fields: dict, out: dict, elapsed: float, seed: int) -> None:
+    from impactsim.results import message_of
+
+    n = len(out["code"])
     film = fields["h_film"] > 0
-    print(f"{args.n} parameter sets (seed {args.seed}), {film.sum()} with a film: {elapsed:.1f} s")
-    print(f"  {'result':<64}{'all':>6}{'film':>6}")
-    for code in np.unique(codes):
+    creeps = out["creeps"]
+    ok = out["code"] == 0
+    print(
+        f"{n} parameter sets (seed {seed}), {film.sum()} with a film, {creeps.sum()} of them "
+        f"creeping: {elapsed:.1f} s"
+    )
+    print(f"  {'result':<62}{'all':>7}{'film':>7}{'creep':>7}")
+    for code in np.unique(out["code"]):
         name = message_of(code) or "successful"
-        print(f"  {name[:62]:<64}{np.sum(codes == code):>6}{np.sum((codes == code) & film):>6}")
-    open_ledger = np.nan_to_num(ledger) > 1e-8
-    print(f"  finished with the ledger open by > 1e-8 of E_in: {open_ledger.sum()}", end="")
-    print(f" (max {np.nanmax(ledger):.1e})" if np.any(np.isfinite(ledger)) else "")
+        m = out["code"] == code
+        print(f"  {name[:60]:<62}{m.sum():>7}{(m & film).sum():>7}{(m & creeps).sum():>7}")
+    finite = np.all([np.isfinite(out[k]) for k in OUTPUTS], axis=0)
+    print(f"  finished with a non-finite output: {(ok & ~finite).sum()}")
+    for key, label in (("ledger_E_in", "E_in"), ("ledger_largest", "the largest energy term")):
+        led = out[key][ok]
+        print(
+            f"  ledger residual over {label}: max {led.max():.1e}, "
+            f"> 1e-8: {(led > 1e-8).sum()}, > 1e-9: {(led > 1e-9).sum()}"
+        )
+    steps = out["num_steps"]
+    for name, m in (("no film", ~film), ("film, explicit", film & ~creeps), ("creeping", creeps)):
+        if m.any():
+            print(f"  steps, {name}: mean {steps[m].mean():.0f}, max {steps[m].max():.0f}")
+
+
+def compare_with_radau(fields, speeds, out, k: int) -> None:
+    import impactsim as im
+    from impactsim.reference import impact_reference
+
+    film = np.where(fields["h_film"] > 0)[0][:k]
+    worst = {key: 0.0 for key in OUTPUTS}
+    start = time.perf_counter()
+    for i in film:
+        params = im.Params(**{f: float(fields[f][i]) for f in FIELDS})
+        ref = impact_reference(params, float(speeds[i]), method="Radau")
+        for key in OUTPUTS:
+            scale = {"t_end": abs(ref["t_end"]), "v_out": float(speeds[i])}.get(key, ref["E_in"])
+            worst[key] = max(worst[key], abs(float(out[key][i]) - ref[key]) / scale)
+    print(
+        f"{len(film)} film cases against scipy Radau (rtol = atol = 1e-10), "
+        f"{time.perf_counter() - start:.0f} s; the largest difference, over E_in (energies), "
+        "v_in (v_out) and t_end:"
+    )
+    print("  " + ", ".join(f"{key} {value:.1e}" for key, value in worst.items()))
+
+
+def stiff_cost(rounds: int = 3) -> None:
+    """10^4 impacts without a film, and the same with 1 % creeping grains (medians)."""
+    import statistics
+
+    import jax
+    import jax.numpy as jnp
+
+    import impactsim as im
+    from impactsim.results import code_of
+
+    n = 10_000
+    rng = np.random.default_rng(1)
+    base = {k: np.full(n, float(getattr(im.Params(), k))) for k in FIELDS}
+    base["Vt"] = rng.uniform(0.0, 0.5, n)
+    speeds = rng.uniform(0.05, 2.0, n)
+    creeping = dict(base, **{k: base[k].copy() for k in ("eta", "h_film", "delta")})
+    pick = rng.choice(n, n // 100, replace=False)
+    creeping["eta"][pick], creeping["h_film"][pick] = 0.27, 84e-6
+    creeping["delta"][pick] = rng.uniform(1e-6, 3e-6, len(pick))
+    program = jax.jit(jax.vmap(lambda f, v: im.impact(im.Params(**f), v, throw=False)))
+    times = {}
+    for name, fields in (("without a film", base), ("with 1 % creeping", creeping)):
+        batch = {k: jnp.asarray(fields[k]) for k in FIELDS}
+        out = jax.block_until_ready(program(batch, jnp.asarray(speeds)))  # compiled once
+        failed = int(np.sum(np.asarray(code_of(out.result)) != 0))
+        times[name] = []
+        for _ in range(rounds):
+            start = time.perf_counter()
+            jax.block_until_ready(program(batch, jnp.asarray(speeds)))
+            times[name].append(time.perf_counter() - start)
+        steps = np.asarray(out.num_steps)
+        print(
+            f"  {name}: {statistics.median(times[name]):.3f} s per 10^4 "
+            f"(mean steps {steps.mean():.1f}, max {steps.max()}, failed {failed})"
+        )
+    ratio = statistics.median(times["with 1 % creeping"]) / statistics.median(
+        times["without a film"]
+    )
+    print(f"  cost ratio, 1 % creeping / none: {ratio:.2f}")
+
+
+def gradients(fields, speeds, k: int) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import impactsim as im
+
+    def outputs(live, f, v):
+        params = im.Params(**dict(f, eta=live[0], delta=live[1], h_film=live[2]))
+        out = im.impact(params, live[3], throw=False)
+        return jnp.stack([getattr(out, key) for key in OUTPUTS])
+
+    def jac(f, v):
+        live = jnp.stack([f["eta"], f["delta"], f["h_film"], v])
+        return jax.jacfwd(outputs)(live, f, v)
+
+    idx = np.arange(min(k, len(speeds)))
+    batch = {key: jnp.asarray(fields[key][idx]) for key in FIELDS}
+    J = np.asarray(jax.jit(jax.vmap(jac))(batch, jnp.asarray(speeds[idx])))
+    bad = ~np.all(np.isfinite(J.reshape(len(idx), -1)), axis=1)
+    print(f"{len(idx)} sets, d(outputs)/d(eta, delta, h_film, v_in): {bad.sum()} not finite")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--reference", type=int, default=0, metavar="K")
+    parser.add_argument("--stiff-cost", action="store_true")
+    parser.add_argument("--gradients", type=int, default=0, metavar="K")
+    parser.add_argument(
+        "--geometry", default="sphere-plate", choices=("sphere-plate", "sphere-sphere")
+    )
+    args = parser.parse_args()
+    fields, speeds = draw(args.n, args.seed)
+    start = time.perf_counter()
+    out = run_batch(fields, speeds, chunk=min(2000, args.n), geometry=args.geometry)
+    print(args.geometry, end=": ")
+    report(fields, out, time.perf_counter() - start, args.seed)
+    if args.reference:
+        compare_with_radau(fields, speeds, out, args.reference)
+    if args.gradients:
+        gradients(fields, speeds, args.gradients)
+    if args.stiff_cost:
+        stiff_cost()
 
 
 if __name__ == "__main__":

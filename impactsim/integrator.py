@@ -321,7 +321,7 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     def interpolated_value(theta):
         return values(interpolant(theta))[index]
 
-    theta = jax.lax.stop_gradient(_illinois(interpolated_value, g[index], g_end[index], active))
+    theta = jax.lax.stop_gradient(illinois(interpolated_value, g[index], g_end[index], active))
 
     # A condition can cross twice inside one step and show no sign change at its ends: a
     # grain that rises just past the rupture gap and falls back turns (the speed event
@@ -338,7 +338,7 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     def interpolated_earlier(fraction):
         return values(interpolant(fraction * theta_before))[index]
 
-    fraction = _illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
+    fraction = illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
     theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
     return theta, index
 
@@ -365,7 +365,7 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active):
     return y_theta + correction * dy_dtheta, correction
 
 
-def _illinois(fn, g_lo, g_hi, active):
+def illinois(fn, g_lo, g_hi, active):
     """A root of fn on (0, 1) by Illinois regula falsi, given fn(0) = g_lo, fn(1) = g_hi.
 
     Returns the best point evaluated, to ~1e-12 of the bracket (fn is cheap here).

@@ -34,13 +34,17 @@ from .integrator import control_step, crossed, event_in_step, first_true, rk_ste
 from .params import Params
 from .phases import (
     APPROACH,
+    APPROACH_CREEP,
     COAST,
     CONTACT_CLAMPED,
+    CREEP_STIFFNESS,
     WITHDRAWAL,
     Coefficients,
     QuarticClock,
     Scales,
     clamp_release,
+    creep_stiffness,
+    run_phase,
 )
 from .results import RESULTS
 
@@ -337,6 +341,53 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     return jax.tree.map(lambda a, b: jnp.where(hit, a, b), ended, state)
 
 
+def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) -> _State:
+    """The approach of the members that creep through their film (`phases.creep_stiffness`
+    above `CREEP_STIFFNESS`), by the stiff integrator in a loop of its own, before the
+    machine's: booked as the machine books its approach, then on to contact (or caught).
+
+    Its own loop, not a step type of the machine's: under `vmap` every member would pay for
+    a step that one of them needs. A batch without a creeping member runs it zero times.
+    """
+    coef = problem.coef
+    end = run_phase(
+        APPROACH_CREEP,
+        film,
+        -v_in,
+        coef,
+        film,
+        v_in,
+        problem.v_floor,
+        ~creeping,
+        rtol=problem.rtol,
+        atol=problem.atol,
+        max_steps=problem.max_steps,
+        backend="stiff",
+        t1=problem.t_max,
+    )
+    scales = Scales.of(film, v_in, coef.ms)
+    elapsed = end.duration * v_in / film  # the machine's approach carries its time in y[6]
+    y = jnp.concatenate(
+        [jnp.stack([end.s / film, end.v / v_in]), end.losses / scales.E, jnp.reshape(elapsed, (1,))]
+    )
+    failed = end.result != RESULTS.successful
+    stepper = dataclasses.replace(
+        state.stepper,
+        index=jnp.where(end.fired[1], 1, 0).astype(jnp.int32),
+        steps_total=state.stepper.steps_total + end.num_steps,
+    )
+    ended = _end_phase(dataclasses.replace(state, stepper=stepper), y, elapsed, scales, problem)
+    ended = dataclasses.replace(
+        ended,
+        stepper=dataclasses.replace(
+            ended.stepper,
+            phase=jnp.where(failed, DONE, ended.stepper.phase),
+            result=RESULTS.where(failed, end.result, ended.stepper.result),
+        ),
+    )
+    return jax.tree.map(lambda a, b: jnp.where(creeping, a, b), ended, state)
+
+
 def _round(state: _State, problem: _Problem) -> _State:
     """Every member integrates its phase until a step crosses its event (or it fails);
     then all locate their events together and move on to their next phase. Location costs
@@ -456,6 +507,8 @@ def run_machine(
         jnp.where(has_film, film, _overlap_unit(coef, v_in)),
         v_in,
     )
+    creeping = has_film & ~masked & (creep_stiffness(coef, problem.v_floor) > CREEP_STIFFNESS)
+    state = _creep_through_film(state, creeping, film, v_in, problem)
     # every carry batched and with a tangent from the start (see `autodiff.anchored`)
     state = anchored(state, [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)])
     state = jax.lax.while_loop(

@@ -19,6 +19,7 @@ from . import forces
 from .integrator import integrate_to_event
 from .params import Params
 from .results import RESULTS
+from .stiff import integrate_to_event_stiff
 
 Scalar = Float[Array, ""]
 
@@ -99,6 +100,19 @@ ForceLaw = Callable[[Scalar, Scalar, Coefficients], tuple[Scalar, Float[Array, "
 def approach_law(s, v, c: Coefficients):
     """No bridge yet: lubrication in the film, gravity, air."""
     f_visc, f_air = c.lubrication(s, v), c.air(v)
+    power = jnp.stack([0.0 * v, 0.0 * v, -f_visc * v, -f_air * v])
+    return f_visc + f_air - c.weight, power
+
+
+def creep_law(s, v, c: Coefficients):
+    """`approach_law` continued smoothly a little past touch (to s = -delta / 2).
+
+    For the stiff integrator, whose steps are long: the step that crosses touch samples
+    the field beyond it, and the kink of `lubrication` at s = 0 would spoil that step (an
+    extrapolation assumes a smooth field). Identical for s >= 0.
+    """
+    film = jnp.maximum(s + c.delta, 0.5 * c.delta)
+    f_visc, f_air = -6.0 * jnp.pi * c.eta * c.Rs**2 * v / film, c.air(v)
     power = jnp.stack([0.0 * v, 0.0 * v, -f_visc * v, -f_air * v])
     return f_visc + f_air - c.weight, power
 
@@ -259,7 +273,8 @@ def _scaled_condition(condition):
     return fn
 
 
-PHASE_BACKENDS = ("rk", "diffrax")  # the integrators of one phase (`run_phase`)
+# the integrators of one phase (`run_phase`): the fused Dopri8, diffrax's, and the stiff one
+PHASE_BACKENDS = ("rk", "diffrax", "stiff")
 
 
 def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
@@ -328,7 +343,9 @@ def run_phase(
     - `skip`: if True the phase ends before its first step (a masked batch member).
     - `rtol`, `atol`: solver tolerances on the scaled state.
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
-    - `backend`: `"rk"` (the fused integrator) or `"diffrax"` (`diffeqsolve`).
+    - `backend`: `"rk"` (the fused integrator), `"diffrax"` (`diffeqsolve`) or `"stiff"`
+      (`stiff.integrate_to_event_stiff`, for phases whose field depends on the gap and
+      the speed only: the approach and the withdrawal in time).
     - `looped`: `"rk"` only: the Runge-Kutta stages in a loop (a small program, slower).
     """
     scales = Scales.of(L, V, coef.ms)
@@ -350,6 +367,12 @@ def run_phase(
         )
     elif backend == "diffrax":
         t, y, fired, steps, result = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
+    elif backend == "stiff":
+        if phase.clock is not None:
+            raise ValueError("the stiff integrator integrates in time (clock=None)")
+        t, y, fired, steps, result = integrate_to_event_stiff(
+            *problem, rtol=rtol, atol=atol, max_steps=max_steps, h0=phase.h0, t_max=t1
+        )
     else:
         raise ValueError(f"backend must be one of {PHASE_BACKENDS}, got {backend!r}")
     return PhaseEnd(
@@ -361,6 +384,30 @@ def run_phase(
         num_steps=steps,
         result=result,
     )
+
+
+# --- which approaches creep ---------------------------------------------------------------
+
+# Above this stiffness ratio the approach goes to the stiff integrator (an explicit one needs
+# about a fifth of it in steps).
+CREEP_STIFFNESS = 1e3
+
+
+def creep_stiffness(coef: Coefficients, v_floor: Scalar) -> Scalar:
+    """How stiff the approach through the film is: (6 pi eta Rs^2)^2 / (ms m g u_end).
+
+    Why this number: a grain that creeps (inertia negligible) drains the film at the speed
+    m g (s + delta) / (6 pi eta Rs^2), so its gap closes over the drainage time
+    6 pi eta Rs^2 / (m g); its speed relaxes towards that in the inertial time
+    ms (s + delta) / (6 pi eta Rs^2), shortest where the creep ends, at u_end = s + delta =
+    delta (touch) or where the drainage speed falls to the capture speed v_floor. Their
+    ratio is the stiffness; an explicit integrator takes about a fifth of it in steps. Zero
+    without weight (two spheres): nothing drives a creep, the grain is caught in the film.
+    """
+    visc = 6.0 * jnp.pi * coef.eta * coef.Rs**2
+    weight = jnp.where(coef.weight > 0, coef.weight, 1.0)
+    u_end = jnp.maximum(coef.delta, visc * v_floor / weight)
+    return jnp.where(coef.weight > 0, visc**2 / (coef.ms * weight * u_end), 0.0)
 
 
 # --- event conditions (zero on the event surface) -----------------------------------------
@@ -399,6 +446,15 @@ APPROACH = Phase(
     (False, False),
     clock=GapClock(),
     h0=0.05,
+)
+# The approach of a grain that creeps through its film (`creeps`), for the stiff integrator:
+# in time, where the film drains smoothly (exponentially in s + delta).
+APPROACH_CREEP = Phase(
+    "approach",
+    creep_law,
+    (gap, downward_speed_above_floor),
+    (False, False),
+    h0=1e-3,
 )
 CONTACT_CLAMPED = Phase(
     "contact",

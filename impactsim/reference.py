@@ -74,7 +74,7 @@ def _forces(phase, c, s, v):
     return total, (-f_damp * v, -f_cap * v, -f_visc * v, -f_air * v)
 
 
-def _run(phase, c, s0, v0, L, V, events, rtol, atol):
+def _run(phase, c, s0, v0, L, V, events, rtol, atol, method="DOP853"):
     from scipy.integrate import solve_ivp
 
     E = c["ms"] * V**2
@@ -98,7 +98,7 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol):
             rhs,
             (0.0, 1e6),
             [s0 / L, v0 / V, 0, 0, 0, 0],
-            method="DOP853",
+            method=method,
             rtol=rtol,
             atol=atol,
             events=wrapped,
@@ -131,17 +131,20 @@ def impact_reference(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     alpha: float | None = None,
+    method: str = "DOP853",
 ):
-    """One impact by scipy `solve_ivp` (DOP853); returns a dict like `ImpactResult`.
+    """One impact by scipy `solve_ivp`; returns a dict like `ImpactResult`.
 
-    `alpha`: the damping constant, if already known (else `params.alpha`).
+    `alpha`: the damping constant, if already known (else `params.alpha`). `method`: the
+    solver of every phase, DOP853 (explicit, the fastest where the problem is not stiff)
+    or a stiff one (Radau, BDF) for a grain creeping through a viscous film.
     """
     c = _constants(params, alpha)
     floor = V_FLOOR * v_in
     tally = {"losses": np.zeros(4), "t": 0.0, "t_contact": 0.0, "nfev": 0}
 
     def run(phase, s0, v0, L, V, ends, in_contact=False):
-        s, v, lo, dt, i, n = _run(phase, c, s0, v0, L, V, ends, rtol, atol)
+        s, v, lo, dt, i, n = _run(phase, c, s0, v0, L, V, ends, rtol, atol, method)
         tally["losses"] += lo
         tally["t"] += dt
         tally["t_contact"] += dt if in_contact else 0.0

@@ -24,8 +24,8 @@ parameters = st.fixed_dictionaries(
     }
 )
 speeds = log_uniform(0.01, 3.0)
-# Derandomized: CI must not turn red on a fresh draw. Random draws found one real limit
-# (see test_stiff_creep_fails_loudly below); it is kept as its own test, not drawn around.
+# Derandomized: CI must not turn red on a fresh draw. Random draws found the stiff creep
+# through a film (now taken by the stiff integrator); it is kept as its own test below.
 SETTINGS = settings(
     max_examples=110,
     deadline=None,
@@ -61,12 +61,13 @@ def test_the_draws_covered_captures_and_rebounds():
     assert seen["stuck"] > 10 and seen["free"] > 10, seen
 
 
-def test_stiff_creep_fails_loudly():
-    """Known limit: a small grain creeping through a thick viscous film under gravity.
+def test_stiff_creep_is_cheap_and_fails_loudly_past_its_budget():
+    """A small grain creeping through a thick viscous film under gravity.
 
-    The motion is overdamped and stiff for the explicit integrator (4857 steps for this
-    0.34 mm grain through 45 um of 50 mPa s; the scipy reference needs 44k evaluations).
-    Within the budget it is right; past it the impact must raise, never return garbage.
+    The motion is overdamped and stiff (an explicit integrator took 4857 steps for this
+    0.34 mm grain through 45 um of 50 mPa s; the scipy DOP853 reference needs 44k
+    evaluations): the stiff integrator takes it in a few dozen. Past a step budget the
+    impact must raise, never return garbage.
     """
     from impactsim.reference import impact_reference
 
@@ -84,9 +85,10 @@ def test_stiff_creep_fails_loudly():
     )
     params, v_in = im.Params(**fields), 0.36788
     ref = impact_reference(params, v_in)
-    r = im.impact(params, v_in)  # the default budget (16384) covers its 4857 steps
+    r = im.impact(params, v_in)
+    assert int(r.num_steps) < 200
     # the creep speed is ~3e-5 of v_in: compare on the scale of the impact
     assert float(r.v_out) == pytest.approx(ref["v_out"], abs=1e-9 * v_in)
     assert abs(float(r.ledger_residual)) < 1e-9
     with pytest.raises(Exception, match="did not end on an event within max_steps"):
-        im.impact(params, v_in, max_steps=1000)
+        im.impact(params, v_in, max_steps=10)

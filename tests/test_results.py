@@ -12,6 +12,8 @@ from impactsim.results import RESULTS, SimulationError, check_result, from_code,
 
 P = im.Params()
 # a 0.3 mm grain creeping through 45 um of a viscous film: 4857 steps (test_ledger)
+# A grain creeping through a viscous film: the stiff integrator's approach takes ~45 steps,
+# so a budget of 40 fails it where the other members (< 30 steps a phase) finish.
 STIFF = dict(
     R=3.0e-4, rho=2500.0, E_star=36.8e9, eps=0.82, gamma=0.072, theta=0.0, Vt=0.25,
     eta=0.05, delta=3.059e-7, h_film=4.54e-5, eta_air=0.0, g=9.81,
@@ -54,14 +56,14 @@ def test_a_member_past_its_step_budget_fails_alone():
     v_in = jnp.array([0.6, 0.36788, 0.3])
 
     def one(params, v):
-        return im.impact(params, v, max_steps=1000)
+        return im.impact(params, v, max_steps=40)
 
     out = jax.vmap(one, in_axes=(batch.vmap_axes(), 0))(batch, v_in)
     codes = np.asarray(out.result._value)
     assert codes.tolist() == [0, int(RESULTS.max_steps_reached._value), 0]
     for i in (0, 2):
         alone = im.impact(P.replace(eps=STIFF["eps"], delta=STIFF["delta"], eta_air=0.0,
-                                    **rows[i]), float(v_in[i]), max_steps=1000)  # fmt: skip
+                                    **rows[i]), float(v_in[i]), max_steps=40)  # fmt: skip
         assert float(out.v_out[i]) == pytest.approx(float(alone.v_out), rel=1e-12)
         assert float(out.loss_cap[i]) == pytest.approx(float(alone.loss_cap), rel=1e-12)
     with pytest.raises(SimulationError, match=r"batch member \(1,\); 1 of 3 failed"):
@@ -70,9 +72,9 @@ def test_a_member_past_its_step_budget_fails_alone():
 
 def test_throw_raises_the_message_of_the_enumeration():
     with pytest.raises(SimulationError) as info:
-        im.impact(im.Params(**STIFF), 0.36788, max_steps=1000)
+        im.impact(im.Params(**STIFF), 0.36788, max_steps=40)
     assert message_of(int(RESULTS.max_steps_reached._value)) in str(info.value)
-    quiet = im.impact(im.Params(**STIFF), 0.36788, max_steps=1000, throw=False)
+    quiet = im.impact(im.Params(**STIFF), 0.36788, max_steps=40, throw=False)
     assert quiet.result == RESULTS.max_steps_reached
     assert im.impact(P, 0.6).result == RESULTS.successful
 
@@ -98,8 +100,8 @@ def test_return_map_marks_failed_bounces_nan_without_throw():
     stiff = im.Params(**STIFF)
     E = float(stiff.m * stiff.g) * np.array([1e-3, 2e-3])  # apexes 1 and 2 mm up
     with pytest.raises(SimulationError, match="max_steps"):
-        im.return_map(stiff, E, max_steps=200)
-    out = np.asarray(im.return_map(stiff, E, max_steps=200, throw=False))
+        im.return_map(stiff, E, max_steps=40)
+    out = np.asarray(im.return_map(stiff, E, max_steps=40, throw=False))
     assert np.all(np.isnan(out))
 
 

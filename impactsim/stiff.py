@@ -1,0 +1,233 @@
+"""A stiff integrator with exact terminal events: extrapolated linearly implicit Euler.
+
+Why: a grain that creeps through a viscous film (Stokes number of order one or below) has a
+speed that relaxes in m (s + delta) / (6 pi eta R^2), a time that shrinks towards the plate,
+while the gap itself drains over 6 pi eta R^2 / (m g) ln(h / delta). An explicit step must
+resolve the first, so the explicit integrator needs ~ (6 pi eta R^2)^2 / (5 m^2 g delta)
+steps, 10^4-10^6 in the films that matter. This one is stable at any step and its steps are
+set by accuracy alone.
+
+The method: linearly implicit Euler, (I - h J) (z_{i+1} - z_i) = h f(z_i), with J the
+Jacobian at the start of the step, taken with n_j = 1, 2, ..., 8 substeps, and the eight
+results extrapolated (Aitken-Neville, error expansion in powers of h) to order 8; the error
+estimate is the difference of the last two diagonal entries (Deuflhard 1985; Hairer and
+Wanner, Solving ODEs II, IV.9, SEULEX). No coefficients to trust but the substep numbers,
+and no Newton iterations: the step is an explicit (differentiable) map, so derivatives
+through it are exact for the discrete scheme, as for the Runge-Kutta integrator.
+
+J is needed only where the field depends on the state: `implicit` names those components
+(the gap and the speed; the losses and the time are quadratures that nothing reads), so the
+linear solves are 2 x 2 (Cramer's rule, elementwise under `vmap`).
+
+Events: located on the step map itself (`_locate`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int, PyTree
+
+from .integrator import control_step, crossed, first_true, illinois
+from .results import RESULTS
+
+SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
+# The substeps after each column's first (which starts at y, where the field is known):
+# their column, whether each is its column's second (it starts from the first) and last.
+_COLUMN = np.concatenate([[j] * (n - 1) for j, n in enumerate(SUBSTEPS)]).astype(int)
+_SECOND = np.concatenate([[True] + [False] * (n - 2) for n in SUBSTEPS if n > 1])
+_LAST = np.concatenate([[False] * (n - 2) + [True] for n in SUBSTEPS if n > 1])
+
+
+def _jacobian_columns(rhs, y, args, implicit):
+    """d rhs / d y_i for i in `implicit`, as an (n, len(implicit)) array."""
+    columns = []
+    for i in implicit:
+        tangent = jnp.zeros_like(y).at[i].set(1.0)
+        columns.append(jax.jvp(lambda z: rhs(z, args), (y,), (tangent,))[1])
+    return jnp.stack(columns, axis=-1)
+
+
+def _solve(jac, b, hj, implicit):
+    """(I - hj J) x = b with J nonzero only in the two columns `implicit`."""
+    i, j = implicit
+    a11, a12 = 1.0 - hj * jac[i, 0], -hj * jac[i, 1]
+    a21, a22 = -hj * jac[j, 0], 1.0 - hj * jac[j, 1]
+    det = a11 * a22 - a12 * a21
+    xi = (a22 * b[i] - a12 * b[j]) / det
+    xj = (a11 * b[j] - a21 * b[i]) / det
+    return b + hj * (jac[:, 0] * xi + jac[:, 1] * xj)
+
+
+def extrapolated_step(rhs, y, h, k0, args, implicit=(0, 1)):
+    """One step of size h from y (k0 = rhs(y)): `(y1, error estimate, rhs(y1))`."""
+    jac = _jacobian_columns(rhs, y, args, implicit)
+    substeps = jnp.asarray(SUBSTEPS, y.dtype)
+    columns, second, last = (jnp.asarray(a) for a in (_COLUMN, _SECOND, _LAST))
+    firsts = jnp.stack([y + _solve(jac, h / n * k0, h / n, implicit) for n in SUBSTEPS])
+
+    def substep(i, carry):
+        z, ends = carry
+        z = jnp.where(second[i], firsts[columns[i]], z)
+        hj = h / substeps[columns[i]]
+        z = z + _solve(jac, hj * rhs(z, args), hj, implicit)
+        ends = jnp.where(last[i], ends.at[columns[i]].set(z), ends)
+        return z, ends
+
+    _, ends = jax.lax.fori_loop(0, len(_COLUMN), substep, (y, firsts))
+    # Aitken-Neville: T[j][k] = T[j][k-1] + (T[j][k-1] - T[j-1][k-1]) / (n_j / n_(j-k) - 1)
+    column = {j: ends[j] for j in range(len(SUBSTEPS))}
+    for k in range(1, len(SUBSTEPS)):
+        before = column
+        ratio = {j: SUBSTEPS[j] / SUBSTEPS[j - k] - 1.0 for j in range(k, len(SUBSTEPS))}
+        column = {j: before[j] + (before[j] - before[j - 1]) / ratio[j] for j in ratio}
+    y1, previous = column[len(SUBSTEPS) - 1], before[len(SUBSTEPS) - 1]
+    return y1, y1 - previous, rhs(y1, args)
+
+
+def _if_any(active, fn, operand):
+    """fn(operand) where `active`, else operand, as a loop of at most one iteration: under
+    `vmap` it runs only if some member is active (a `cond` would run for all of them)."""
+
+    def body(carry):
+        return jnp.ones((), bool), fn(carry[1])
+
+    return jax.lax.while_loop(
+        lambda carry: active & ~carry[0], body, (jnp.zeros((), bool), operand)
+    )[1]
+
+
+def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
+    """The event inside the step of size h from y that crossed it, on the step map itself.
+
+    Why not on an interpolant, as the Runge-Kutta integrator does: a cubic Hermite built
+    from the field at the step's ends takes the speed's derivative from a field that is
+    stiff (relaxing at a rate ~ 1 / step), and put the capture hundreds of step sizes
+    off; the extrapolation has no dense output of its own. So regula falsi (Illinois) runs
+    on theta -> condition(step(y, theta h)), each iteration a step (~40 field evaluations),
+    and only for the members that have an event (`_if_any`, `illinois` loop). A condition
+    that fired earlier inside the step, with no sign change at its ends, is found as in
+    `integrator.locate_in_step`. Last, one Newton correction with the step map's exact
+    derivative in theta carries the implicit-function-theorem tangent.
+
+    Returns `(fraction, index, y_event)`, as `integrator.event_in_step`.
+    """
+    y_fixed, k_fixed = jax.lax.stop_gradient((y, k))  # for finding theta (no tangent)
+    index = jnp.argmax(fired)
+
+    def condition(theta, i, y=y_fixed, k=k_fixed):
+        return values(step(y, theta * h, k)[0])[i]
+
+    theta = illinois(lambda th: condition(th, index), g[index], g_end[index], active)
+    theta = jax.lax.stop_gradient(theta)
+    g_at = _if_any(active, lambda z: values(step(y_fixed, theta * h, k_fixed)[0]), g_end)
+    earlier, any_earlier = first_true(
+        [(index != i) & crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
+    )
+    any_earlier = active & any_earlier
+    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
+    theta_before = theta
+    fraction = illinois(
+        lambda f: condition(f * theta_before, index), g[index], g_at[index], any_earlier
+    )
+    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
+
+    def newton(theta):
+        value, slope = jax.jvp(
+            lambda th: condition(th, index, y, k), (theta,), (jnp.ones_like(theta),)
+        )
+        slope = jax.lax.stop_gradient(slope)
+        usable = (slope != 0) & jnp.isfinite(slope)
+        correction = jnp.where(usable, -value / jnp.where(usable, slope, 1.0), 0.0)
+        theta = theta + jnp.clip(correction, -theta, 1.0 - theta)
+        return theta, step(y, theta * h, k)[0]
+
+    theta, y_event = _if_any(active, lambda carry: newton(carry[0]), (theta, y))
+    return theta, index, y_event
+
+
+def integrate_to_event_stiff(
+    rhs: Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]],
+    y0: Float[Array, " n"],
+    args: PyTree,
+    conditions: Sequence[Callable[[Float[Array, " n"], PyTree], Float[Array, ""]]],
+    directions: Sequence[bool],
+    skip: Bool[Array, ""],
+    *,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+    h0: float = 1e-3,
+    t_max: float = 1e6,
+    implicit: tuple[int, int] = (0, 1),
+) -> tuple[Float[Array, ""], Float[Array, " n"], list[Bool[Array, ""]], Int[Array, ""], RESULTS]:
+    """As `integrator.integrate_to_event`, with `extrapolated_step` for the steps.
+
+    `implicit`: the two state components the field depends on (its other components are
+    quadratures). Returns `(t, y, fired, num_steps, result)` as `integrate_to_event`.
+    """
+    skip = jnp.asarray(skip, bool)
+
+    def values(y):
+        return jnp.stack([c(y, args) for c in conditions])
+
+    def step(y, h, k):
+        return extrapolated_step(rhs, y, h, k, args, implicit)
+
+    def cond_fn(carry):
+        t, y, k, h, g, g_end, steps, done, fired, rejected = carry
+        return ~done & (steps < max_steps) & (t < t_max)
+
+    def body_fn(carry):
+        t, y, k, h, g, g_end, steps, done, fired, rejected = carry
+        h = jax.lax.stop_gradient(h)
+        y1, err, k1 = step(y, h, k)
+        accept, h_next = control_step(y, y1, err, h, rejected, rtol, atol)
+        g1 = values(y1)
+        crossings = [crossed(g[i], g1[i], d) & accept for i, d in enumerate(directions)]
+        hit, any_hit = first_true(crossings)
+        move = accept & ~any_hit
+        return (
+            jnp.where(move, t + h, t),
+            jnp.where(move, y1, y),
+            jnp.where(move, k1, k),
+            jnp.where(any_hit, h, h_next),
+            jnp.where(move, g1, g),
+            g1,
+            steps + 1,
+            any_hit,
+            jnp.stack(hit),
+            ~accept,
+        )
+
+    n_events = len(conditions)
+    k0 = rhs(y0, args)
+    g0 = values(y0)
+    init = (
+        jnp.zeros((), y0.dtype),
+        y0,
+        k0,
+        jnp.asarray(h0, y0.dtype),
+        g0,
+        g0,
+        jnp.zeros((), jnp.int32),
+        skip,
+        jnp.zeros((n_events,), bool),
+        jnp.zeros((), bool),
+    )
+    t, y, k, h, g, g_end, steps, done, fired, _ = jax.lax.while_loop(cond_fn, body_fn, init)
+    hit = done & ~skip
+    h = jax.lax.stop_gradient(h)
+    fraction, index, y_event = _locate(step, values, y, h, k, g, g_end, fired, directions, hit)
+    y_final = jnp.where(hit, y_event, y)
+    t_final = t + jnp.where(hit, fraction * h, 0.0)
+    fired_flags = [hit & (index == i) for i in range(n_events)]
+    result = RESULTS.where(
+        done,
+        RESULTS.successful,
+        RESULTS.where(steps >= max_steps, RESULTS.max_steps_reached, RESULTS.time_budget_reached),
+    )
+    return t_final, y_final, fired_flags, steps, result

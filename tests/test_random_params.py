@@ -1,0 +1,44 @@
+"""Every valid parameter set finishes: a seeded draw over wide physical ranges (the ranges
+of `benchmarks/bench_random_params.py`, which runs 10^4 of them), both geometries."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+from bench_random_params import OUTPUTS, draw, run_batch  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def drawn():
+    fields, speeds = draw(600, seed=12)
+    return fields, run_batch(fields, speeds, chunk=600)
+
+
+def test_every_set_finishes_with_finite_outputs(drawn):
+    fields, out = drawn
+    assert np.all(out["code"] == 0), np.unique(out["code"], return_counts=True)
+    assert np.all([np.isfinite(out[k]) for k in OUTPUTS])
+    assert np.max(out["num_steps"]) < 2000  # the default budget is 16384 per phase
+    # the draw covered what it is about: explicit films, creeping films, captures
+    film = fields["h_film"] > 0
+    assert out["creeps"].sum() > 50 and (film & ~out["creeps"]).sum() > 50
+    assert 0 < out["stuck"].sum() < len(out["stuck"])
+
+
+def test_two_spheres_finish_too():
+    fields, speeds = draw(300, seed=13)
+    out = run_batch(fields, speeds, chunk=300, geometry="sphere-sphere")
+    assert np.all(out["code"] == 0), np.unique(out["code"], return_counts=True)
+    assert np.all([np.isfinite(out[k]) for k in OUTPUTS])
+    assert np.max(out["ledger_largest"]) < 1e-8
+    assert not out["creeps"].any()  # nothing pulls two spheres through the film
+
+
+def test_the_ledger_closes_on_its_largest_term(drawn):
+    # over E_in it is open by up to ~1e-6 where a fine grain's bridge pulls it into the
+    # plate with far more work than E_in (then the largest term is that work)
+    fields, out = drawn
+    assert np.max(out["ledger_largest"]) < 1e-8

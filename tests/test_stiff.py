@@ -1,0 +1,198 @@
+"""The stiff integrator (extrapolated linearly implicit Euler) and the creep through a film.
+
+Oracles: closed-form solutions (order, stability, event times and their derivatives), the
+explicit integrator where both can run, and scipy's Radau (a stiff method of its own).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import impactsim as im
+from impactsim import machine
+from impactsim.impact import impact_with_segments
+from impactsim.phases import Coefficients, creep_stiffness
+from impactsim.reference import impact_reference
+from impactsim.stiff import extrapolated_step, integrate_to_event_stiff
+
+
+def _riccati(y, a):  # y' = -a y^2, t' = 1: y = 1 / (1 + a t)
+    return jnp.stack([-a * y[0] ** 2, jnp.ones_like(y[0])])
+
+
+def _prothero_robinson(y, lam):  # y' = -lam (y - cos t) - sin t: y = cos t from y(0) = 1
+    return jnp.stack([-lam * (y[0] - jnp.cos(y[1])) - jnp.sin(y[1]), jnp.ones_like(y[0])])
+
+
+def _fixed_steps(rhs, y, h, n, args):
+    for _ in range(n):
+        y, _, _ = extrapolated_step(rhs, y, h, rhs(y, args), args)
+    return y
+
+
+def test_order_eight_on_a_smooth_problem():
+    errors = []
+    for n in (2, 4, 8):
+        y = _fixed_steps(_riccati, jnp.array([1.0, 0.0]), 1.0 / n, n, 1.0)
+        errors.append(abs(float(y[0]) - 0.5))
+    slopes = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert slopes[-1] > 7.0 and slopes[0] > 6.0, (errors, slopes)  # global order 8
+
+
+@pytest.mark.parametrize("lam", [1e2, 1e6, 1e10])
+def test_error_at_the_tolerance_however_stiff(lam):
+    # an explicit method would need ~ lam / 5 steps per unit time
+    t, y, fired, steps, result = integrate_to_event_stiff(
+        _prothero_robinson,
+        jnp.array([1.0, 0.0]),
+        lam,
+        [lambda y, args: y[1] - 2.0],
+        (True,),
+        False,
+        rtol=1e-10,
+        atol=1e-10,
+        max_steps=2000,
+    )
+    assert bool(fired[0]) and int(steps) < 600
+    assert abs(float(y[0]) - np.cos(float(y[1]))) < 5e-10  # measured: 0.2-2.1e-10
+
+
+def test_the_error_estimate_tracks_the_error():
+    y0 = jnp.array([1.0, 0.0])
+    for h in (0.5, 0.25):
+        y1, err, _ = extrapolated_step(_riccati, y0, h, _riccati(y0, 1.0), 1.0)
+        true = abs(float(y1[0]) - 1.0 / (1.0 + h))
+        # the estimate is the lower order's error: larger than the true one, not by 1e6
+        assert true < abs(float(err[0])) < 1e6 * max(true, 1e-16)
+
+
+def _half_life(a, lam):
+    # y' = -lam (y - e^(-a t)) - a e^(-a t): y = e^(-a t); event y = 1/2 at t = ln 2 / a
+    def rhs(y, args):
+        a, lam = args
+        target = jnp.exp(-a * y[1])
+        return jnp.stack([-lam * (y[0] - target) - a * target, jnp.ones_like(y[0])])
+
+    t, y, fired, steps, result = integrate_to_event_stiff(
+        rhs,
+        jnp.array([1.0, 0.0]),
+        (a, lam),
+        [lambda y, args: y[0] - 0.5],
+        (False,),
+        False,
+        rtol=1e-10,
+        atol=1e-10,
+        max_steps=1000,
+    )
+    return t, y, steps
+
+
+@pytest.mark.parametrize("lam, surface", [(1.0, 1e-12), (1e7, 5e-10)])
+def test_event_time_and_its_derivative(lam, surface):
+    run = jax.jit(lambda a: _half_life(a, lam))
+    a = 3.0
+    (t, y, steps), (dt, _, _) = jax.jvp(run, (a,), (1.0,))
+    assert float(t) == pytest.approx(np.log(2) / a, rel=1e-9)
+    # On the event surface to the tolerance. Not to 1e-14 as the Runge-Kutta events: at
+    # lam h ~ 1e6 the extrapolated step map is a smooth function of its length only to
+    # ~1e-10 (measured: 1e-13 at lam = 1, 0.8-1.5e-10 at lam = 1e7).
+    assert abs(float(y[0]) - 0.5) < surface
+    assert float(dt) == pytest.approx(-np.log(2) / a**2, rel=1e-7)
+    assert int(steps) < 100
+
+
+# --- the creep through a film --------------------------------------------------------
+
+# The two examples of grains that failed with the explicit integrator (16384 steps were not
+# enough), and a slow viscous approach that ends caught in the film.
+CREEPS = [
+    (
+        dict(
+            R=0.49e-3, rho=4790, E_star=2.9e11, eps=0.97, gamma=0.012, theta=0.32,
+            Vt=0.0, eta=0.04, delta=1.6e-9, h_film=1.7e-6,
+        ),
+        0.0375,
+    ),
+    (
+        dict(
+            R=0.61e-3, rho=651, E_star=1.8e11, eps=0.89, gamma=0.029, theta=0.92,
+            Vt=0.011, eta=0.27, delta=1.9e-6, h_film=84e-6,
+        ),
+        0.42,
+    ),
+    (
+        dict(
+            R=3.43e-5, rho=1140, E_star=6.4e9, eps=0.1, gamma=0.17, theta=0.29,
+            Vt=1.06e-4, eta=0.047, delta=1.04e-9, h_film=1.44e-5,
+        ),
+        0.00243,
+    ),
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def run_impact():
+    return jax.jit(lambda params, v_in: impact_with_segments(params, v_in)[0])
+
+
+@pytest.mark.parametrize("fields, v_in", CREEPS)
+def test_creep_agrees_with_radau(fields, v_in, run_impact):
+    params = im.Params(**fields)
+    assert float(creep_stiffness(Coefficients.from_params(params), 1e-6 * v_in)) > 1e3
+    r = run_impact(params, v_in)
+    ref = impact_reference(params, v_in, method="Radau")
+    E_in = ref["E_in"]
+    assert bool(r.stuck) == ref["stuck"]
+    for key in ("E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air"):
+        assert abs(float(getattr(r, key)) - ref[key]) < 1e-6 * E_in, key
+    assert float(r.t_end) == pytest.approx(ref["t_end"], rel=1e-6)
+    assert abs(float(r.ledger_residual)) < 1e-9
+    assert int(r.num_steps) < 300  # the explicit integrator needed > 16384
+
+
+def test_creep_derivative_matches_finite_differences():
+    fields, v_in = CREEPS[1]
+
+    def t_end(eta):
+        return impact_with_segments(im.Params(**{**fields, "eta": eta}), v_in)[0].t_end
+
+    eta = fields["eta"]
+    _, tangent = jax.jit(lambda e: jax.jvp(t_end, (e,), (1.0,)))(eta)
+    step = 1e-4 * eta
+    run = jax.jit(t_end)
+    central = (float(run(eta + step)) - float(run(eta - step))) / (2 * step)
+    assert float(tangent) == pytest.approx(central, rel=1e-5)
+
+
+def test_stiff_and_explicit_agree_where_both_run(monkeypatch):
+    # stiffness ~ 2.4e4: the explicit integrator still finishes (in ~5000 steps)
+    fields = dict(R=3.3546e-4, eps=1.0, Vt=0.0, eta=0.049787, delta=3.059e-7, h_film=4.54e-5)
+    params, v_in = im.Params(**fields), 0.36788
+    stiffness = float(creep_stiffness(Coefficients.from_params(params), 1e-6 * v_in))
+    assert 1e3 < stiffness < 1e5
+    stiff, segments = jax.jit(impact_with_segments)(params, v_in)
+    monkeypatch.setattr(machine, "CREEP_STIFFNESS", np.inf)
+    explicit = jax.jit(lambda p, v: impact_with_segments(p, v)[0])(params, v_in)
+    assert int(explicit.num_steps) > 10 * int(stiff.num_steps)
+    E_in = float(stiff.E_in)
+    for key in ("E_out", "loss_dry", "loss_visc", "loss_air", "v_out"):
+        scale = v_in if key == "v_out" else E_in
+        assert abs(float(getattr(stiff, key)) - float(getattr(explicit, key))) < 1e-9 * scale
+    # The touch time is as exact as the gap (atol, in units of the film) over the creep
+    # speed: here ~1e-8 of t_end (the explicit run, in its 5000 steps, is far more exact).
+    v_touch = float(segments["V"][1])
+    assert abs(float(stiff.t_end) - float(explicit.t_end)) < 10 * 1e-10 * fields["h_film"] / v_touch
+
+
+def test_a_batch_with_creeping_members_matches_its_members_alone(run_impact):
+    members = [CREEPS[0], CREEPS[2], (dict(R=1e-3, Vt=0.05, eta=1e-3), 0.5)]
+    fields = [dict(dict(CREEPS[1][0]), **f) for f, _ in members]  # every field present
+    batch = {k: jnp.asarray([f[k] for f in fields]) for k in fields[0]}
+    speeds = jnp.asarray([v for _, v in members])
+    out = jax.jit(jax.vmap(lambda f, v: impact_with_segments(im.Params(**f), v)[0]))(batch, speeds)
+    for i, f in enumerate(fields):
+        alone = run_impact(im.Params(**f), float(speeds[i]))
+        E_in = float(alone.E_in)
+        for key in ("E_out", "loss_dry", "loss_cap", "loss_visc"):
+            assert abs(float(getattr(out, key)[i]) - float(getattr(alone, key))) < 1e-9 * E_in
