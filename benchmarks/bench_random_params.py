@@ -2,10 +2,10 @@
 
 All sets go through one `jax.jit(jax.vmap(impact))` program (the parameters as inputs,
 `throw=False`, in chunks); the table counts the result codes, with and without a liquid
-film and among the films that creep (`phases.creep_stiffness` above `CREEP_STIFFNESS`: the
-stiff integrator's), the solver steps, and the energy ledger's residual: over E_in, and over
-the largest energy in the balance (a fine grain's bridge can do far more work than E_in
-when it pulls the grain into the plate; the ledger is only as exact as its largest term).
+film and among the films that creep (`phases.creeps`: the stiff integrator's), the solver
+steps, and the energy ledger's residual: over E_in, and over the largest energy in the
+balance (a fine grain's bridge can do far more work than E_in when it pulls the grain into
+the plate; the ledger is only as exact as its largest term).
 The ranges (log-uniform unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_star
 1e7-4e11 Pa, eps 0.05-1, gamma 0.005-0.5 N/m, theta 0-1.5 rad (uniform), Vt 0 (a fifth) or
 1e-4-2, eta 1e-4-1 Pa s, delta 1 nm-100 um, h_film 0 (half) or 0.1-100 um, v_in 1 mm/s-20 m/s.
@@ -59,17 +59,16 @@ def run_batch(
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim.phases import CREEP_STIFFNESS, Coefficients, creep_stiffness
+    from impactsim.impact import V_FLOOR
+    from impactsim.phases import Coefficients, creeps
     from impactsim.results import code_of
 
     def one(f, v):
         params = im.Params(geometry=geometry, **f)
         out = im.impact(params, v, throw=False)
-        creeps = (params.h_film > 0) & (
-            creep_stiffness(Coefficients.from_params(params), 1e-6 * v) > CREEP_STIFFNESS
-        )
+        creeping = creeps(Coefficients.from_params(params), params.h_film, V_FLOOR * v)
         values = {k: getattr(out, k) for k in OUTPUTS + ("E_in", "num_steps", "stuck")}
-        return dict(values, code=code_of(out.result), creeps=creeps)
+        return dict(values, code=code_of(out.result), creeps=creeping)
 
     program = jax.jit(jax.vmap(one))
     n = len(speeds)

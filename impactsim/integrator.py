@@ -201,6 +201,33 @@ def integrate_to_event(
     def values(y):
         return jnp.stack([c(y, args) for c in conditions])
 
+    def step(y, h, k):
+        return rk_step(rhs, y, h, k, args, looped)
+
+    t, y, k, h, g, g_end, steps, done, fired = step_to_event(
+        step, values, rhs(y0, args), y0, directions, skip, rtol, atol, max_steps, h0, t_max
+    )
+    hit = done & ~skip
+
+    # --- locate the event inside the step [t, t + h] ---------------------------------
+    fraction, index, y_event = event_in_step(
+        rhs, values, y, h, k, args, g, g_end, fired, directions, hit, looped=looped
+    )
+    return finish_at_event(t, y, h, fraction, index, y_event, hit, done, steps, max_steps, fired)
+
+
+def step_to_event(step, values, k0, y0, directions, skip, rtol, atol, max_steps, h0, t_max):
+    """The adaptive loop of an integration to an event, for any one-step method.
+
+    `step(y, h, k)`: `(y1, error estimate, f(y1))` for a step of size h from y, k = f(y);
+    `values(y)`: the event conditions. Steps until an accepted step's end crosses an event
+    surface (that step is not taken: its start, size and condition values are returned for
+    locating the event), or a budget is spent.
+
+    Returns `(t, y, k, h, g, g_end, steps, done, fired)`: the state before the firing step,
+    the condition values at both of its ends, one flag per condition (the one that crossed).
+    """
+
     def cond_fn(carry):
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
         return ~done & (steps < max_steps) & (t < t_max)
@@ -208,7 +235,7 @@ def integrate_to_event(
     def body_fn(carry):
         t, y, k, h, g, g_end, steps, done, fired, rejected = carry
         h = jax.lax.stop_gradient(h)
-        y1, err, k1 = rk_step(rhs, y, h, k, args, looped)
+        y1, err, k1 = step(y, h, k)
         accept, h_next = control_step(y, y1, err, h, rejected, rtol, atol)
         g1 = values(y1)
         crossings = [crossed(g[i], g1[i], d) & accept for i, d in enumerate(directions)]
@@ -228,8 +255,6 @@ def integrate_to_event(
             ~accept,
         )
 
-    n_events = len(conditions)
-    k0 = rhs(y0, args)
     g0 = values(y0)
     init = (
         jnp.zeros((), y0.dtype),
@@ -240,19 +265,19 @@ def integrate_to_event(
         g0,
         jnp.zeros((), jnp.int32),
         skip,
-        jnp.zeros((n_events,), bool),
+        jnp.zeros((len(directions),), bool),
         jnp.zeros((), bool),
     )
-    t, y, k, h, g, g_end, steps, done, fired, _ = jax.lax.while_loop(cond_fn, body_fn, init)
-    hit = done & ~skip
+    return jax.lax.while_loop(cond_fn, body_fn, init)[:-1]
 
-    # --- locate the event inside the step [t, t + h] ---------------------------------
-    fraction, index, y_event = event_in_step(
-        rhs, values, y, h, k, args, g, g_end, fired, directions, hit, looped=looped
-    )
+
+def finish_at_event(t, y, h, fraction, index, y_event, hit, done, steps, max_steps, fired):
+    """`(t, y, fired, num_steps, result)` of an integration whose event (where `hit`) was
+    located at `fraction` of the last step, in `y_event`, condition `index` firing (`fired`:
+    the loop's flags, for their number)."""
     y_final = jnp.where(hit, y_event, y)
     t_final = t + jnp.where(hit, fraction * h, 0.0)
-    fired_flags = [hit & (index == i) for i in range(n_events)]
+    fired_flags = [hit & (index == i) for i in range(fired.shape[-1])]
     result = RESULTS.where(
         done,
         RESULTS.successful,
@@ -310,8 +335,10 @@ def control_step(y, y1, err, h, rejected, rtol, atol):
 
 
 def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
-    """Where inside a step (its `Interpolant`, held constant) the first event fires.
+    """Where inside a step the first event fires.
 
+    `interpolant(theta)`: the state at that fraction of the step, without tangents (the
+    step's `Interpolant`, or the stiff integrator's step map itself).
     `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
     `fired`: one flag per condition, the one that crossed at the end. Returns `(theta,
     index)`: the fraction of the step (no tangent) and the condition that fires there.

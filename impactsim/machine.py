@@ -37,13 +37,12 @@ from .phases import (
     APPROACH_CREEP,
     COAST,
     CONTACT_CLAMPED,
-    CREEP_STIFFNESS,
     WITHDRAWAL,
     Coefficients,
     QuarticClock,
     Scales,
     clamp_release,
-    creep_stiffness,
+    creeps,
     run_phase,
 )
 from .results import RESULTS
@@ -342,8 +341,8 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
 
 
 def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) -> _State:
-    """The approach of the members that creep through their film (`phases.creep_stiffness`
-    above `CREEP_STIFFNESS`), by the stiff integrator in a loop of its own, before the
+    """The approach of the members that creep through their film (`phases.creeps`), by
+    the stiff integrator in a loop of its own, before the
     machine's: booked as the machine books its approach, then on to contact (or caught).
 
     Its own loop, not a step type of the machine's: under `vmap` every member would pay for
@@ -507,7 +506,7 @@ def run_machine(
         jnp.where(has_film, film, _overlap_unit(coef, v_in)),
         v_in,
     )
-    creeping = has_film & ~masked & (creep_stiffness(coef, problem.v_floor) > CREEP_STIFFNESS)
+    creeping = ~masked & creeps(coef, params.h_film, problem.v_floor)
     state = _creep_through_film(state, creeping, film, v_in, problem)
     # every carry batched and with a tangent from the start (see `autodiff.anchored`)
     state = anchored(state, [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)])

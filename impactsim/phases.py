@@ -344,8 +344,8 @@ def run_phase(
     - `rtol`, `atol`: solver tolerances on the scaled state.
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
     - `backend`: `"rk"` (the fused integrator), `"diffrax"` (`diffeqsolve`) or `"stiff"`
-      (`stiff.integrate_to_event_stiff`, for phases whose field depends on the gap and
-      the speed only: the approach and the withdrawal in time).
+      (`stiff.integrate_to_event_stiff`, for a phase in time whose field depends on the
+      gap and the speed only, as `APPROACH_CREEP`).
     - `looped`: `"rk"` only: the Runge-Kutta stages in a loop (a small program, slower).
     """
     scales = Scales.of(L, V, coef.ms)
@@ -408,6 +408,12 @@ def creep_stiffness(coef: Coefficients, v_floor: Scalar) -> Scalar:
     weight = jnp.where(coef.weight > 0, coef.weight, 1.0)
     u_end = jnp.maximum(coef.delta, visc * v_floor / weight)
     return jnp.where(coef.weight > 0, visc**2 / (coef.ms * weight * u_end), 0.0)
+
+
+def creeps(coef: Coefficients, h_film, v_floor: Scalar) -> Bool[Array, ""]:
+    """Does the approach go to the stiff integrator (a film, `creep_stiffness` above
+    `CREEP_STIFFNESS`)?"""
+    return (h_film > 0) & (creep_stiffness(coef, v_floor) > CREEP_STIFFNESS)
 
 
 # --- event conditions (zero on the event surface) -----------------------------------------

@@ -1,4 +1,4 @@
-"""A stiff integrator with exact terminal events: extrapolated linearly implicit Euler.
+"""A stiff integrator with terminal events: extrapolated linearly implicit Euler.
 
 Why: a grain that creeps through a viscous film (Stokes number of order one or below) has a
 speed that relaxes in m (s + delta) / (6 pi eta R^2), a time that shrinks towards the plate,
@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .integrator import control_step, crossed, first_true, illinois
+from .integrator import finish_at_event, locate_in_step, step_to_event
 from .results import RESULTS
 
 SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
@@ -106,47 +106,31 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
     Why not on an interpolant, as the Runge-Kutta integrator does: a cubic Hermite built
     from the field at the step's ends takes the speed's derivative from a field that is
     stiff (relaxing at a rate ~ 1 / step), and put the capture hundreds of step sizes
-    off; the extrapolation has no dense output of its own. So regula falsi (Illinois) runs
-    on theta -> condition(step(y, theta h)), each iteration a step (~40 field evaluations),
-    and only for the members that have an event (`_if_any`, `illinois` loop). A condition
-    that fired earlier inside the step, with no sign change at its ends, is found as in
-    `integrator.locate_in_step`. Last, one Newton correction with the step map's exact
-    derivative in theta carries the implicit-function-theorem tangent.
+    off; the extrapolation has no dense output of its own. So `integrator.locate_in_step`
+    runs on theta -> step(y, theta h) (each evaluation a step, ~40 field evaluations), and
+    only if some member has an event (`_if_any`). Last, one Newton correction with the step
+    map's exact derivative in theta carries the implicit-function-theorem tangent.
 
     Returns `(fraction, index, y_event)`, as `integrator.event_in_step`.
     """
     y_fixed, k_fixed = jax.lax.stop_gradient((y, k))  # for finding theta (no tangent)
-    index = jnp.argmax(fired)
 
-    def condition(theta, i, y=y_fixed, k=k_fixed):
-        return values(step(y, theta * h, k)[0])[i]
+    def on_step_map(theta):
+        return step(y_fixed, theta * h, k_fixed)[0]
 
-    theta = illinois(lambda th: condition(th, index), g[index], g_end[index], active)
-    theta = jax.lax.stop_gradient(theta)
-    g_at = _if_any(active, lambda z: values(step(y_fixed, theta * h, k_fixed)[0]), g_end)
-    earlier, any_earlier = first_true(
-        [(index != i) & crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
-    )
-    any_earlier = active & any_earlier
-    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
-    theta_before = theta
-    fraction = illinois(
-        lambda f: condition(f * theta_before, index), g[index], g_at[index], any_earlier
-    )
-    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
-
-    def newton(theta):
+    def locate(carry):
+        theta, index = locate_in_step(values, on_step_map, g, g_end, fired, directions, active)
         value, slope = jax.jvp(
-            lambda th: condition(th, index, y, k), (theta,), (jnp.ones_like(theta),)
+            lambda th: values(step(y, th * h, k)[0])[index], (theta,), (jnp.ones_like(theta),)
         )
         slope = jax.lax.stop_gradient(slope)
         usable = (slope != 0) & jnp.isfinite(slope)
         correction = jnp.where(usable, -value / jnp.where(usable, slope, 1.0), 0.0)
         theta = theta + jnp.clip(correction, -theta, 1.0 - theta)
-        return theta, step(y, theta * h, k)[0]
+        return theta, index, step(y, theta * h, k)[0]
 
-    theta, y_event = _if_any(active, lambda carry: newton(carry[0]), (theta, y))
-    return theta, index, y_event
+    start = (jnp.zeros_like(h), jnp.argmax(fired), y)
+    return _if_any(active, locate, start)
 
 
 def integrate_to_event_stiff(
@@ -177,57 +161,9 @@ def integrate_to_event_stiff(
     def step(y, h, k):
         return extrapolated_step(rhs, y, h, k, args, implicit)
 
-    def cond_fn(carry):
-        t, y, k, h, g, g_end, steps, done, fired, rejected = carry
-        return ~done & (steps < max_steps) & (t < t_max)
-
-    def body_fn(carry):
-        t, y, k, h, g, g_end, steps, done, fired, rejected = carry
-        h = jax.lax.stop_gradient(h)
-        y1, err, k1 = step(y, h, k)
-        accept, h_next = control_step(y, y1, err, h, rejected, rtol, atol)
-        g1 = values(y1)
-        crossings = [crossed(g[i], g1[i], d) & accept for i, d in enumerate(directions)]
-        hit, any_hit = first_true(crossings)
-        move = accept & ~any_hit
-        return (
-            jnp.where(move, t + h, t),
-            jnp.where(move, y1, y),
-            jnp.where(move, k1, k),
-            jnp.where(any_hit, h, h_next),
-            jnp.where(move, g1, g),
-            g1,
-            steps + 1,
-            any_hit,
-            jnp.stack(hit),
-            ~accept,
-        )
-
-    n_events = len(conditions)
-    k0 = rhs(y0, args)
-    g0 = values(y0)
-    init = (
-        jnp.zeros((), y0.dtype),
-        y0,
-        k0,
-        jnp.asarray(h0, y0.dtype),
-        g0,
-        g0,
-        jnp.zeros((), jnp.int32),
-        skip,
-        jnp.zeros((n_events,), bool),
-        jnp.zeros((), bool),
+    t, y, k, h, g, g_end, steps, done, fired = step_to_event(
+        step, values, rhs(y0, args), y0, directions, skip, rtol, atol, max_steps, h0, t_max
     )
-    t, y, k, h, g, g_end, steps, done, fired, _ = jax.lax.while_loop(cond_fn, body_fn, init)
     hit = done & ~skip
-    h = jax.lax.stop_gradient(h)
     fraction, index, y_event = _locate(step, values, y, h, k, g, g_end, fired, directions, hit)
-    y_final = jnp.where(hit, y_event, y)
-    t_final = t + jnp.where(hit, fraction * h, 0.0)
-    fired_flags = [hit & (index == i) for i in range(n_events)]
-    result = RESULTS.where(
-        done,
-        RESULTS.successful,
-        RESULTS.where(steps >= max_steps, RESULTS.max_steps_reached, RESULTS.time_budget_reached),
-    )
-    return t_final, y_final, fired_flags, steps, result
+    return finish_at_event(t, y, h, fraction, index, y_event, hit, done, steps, max_steps, fired)

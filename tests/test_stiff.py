@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import machine
-from impactsim.impact import impact_with_segments
+from impactsim import phases
+from impactsim.impact import V_FLOOR, impact_with_segments
 from impactsim.phases import Coefficients, creep_stiffness
 from impactsim.reference import impact_reference
 from impactsim.stiff import extrapolated_step, integrate_to_event_stiff
@@ -40,20 +40,25 @@ def test_order_eight_on_a_smooth_problem():
     assert slopes[-1] > 7.0 and slopes[0] > 6.0, (errors, slopes)  # global order 8
 
 
-@pytest.mark.parametrize("lam", [1e2, 1e6, 1e10])
-def test_error_at_the_tolerance_however_stiff(lam):
-    # an explicit method would need ~ lam / 5 steps per unit time
-    t, y, fired, steps, result = integrate_to_event_stiff(
-        _prothero_robinson,
+def _to_event(rhs, args, condition, up):
+    """From (1, 0) until `condition(y)` crosses zero (upwards if `up`), at rtol 1e-10."""
+    return integrate_to_event_stiff(
+        rhs,
         jnp.array([1.0, 0.0]),
-        lam,
-        [lambda y, args: y[1] - 2.0],
-        (True,),
+        args,
+        [lambda y, args: condition(y)],
+        (up,),
         False,
         rtol=1e-10,
         atol=1e-10,
         max_steps=2000,
     )
+
+
+@pytest.mark.parametrize("lam", [1e2, 1e6, 1e10])
+def test_error_at_the_tolerance_however_stiff(lam):
+    # an explicit method would need ~ lam / 5 steps per unit time
+    t, y, fired, steps, result = _to_event(_prothero_robinson, lam, lambda y: y[1] - 2.0, True)
     assert bool(fired[0]) and int(steps) < 600
     assert abs(float(y[0]) - np.cos(float(y[1]))) < 5e-10  # measured: 0.2-2.1e-10
 
@@ -74,17 +79,7 @@ def _half_life(a, lam):
         target = jnp.exp(-a * y[1])
         return jnp.stack([-lam * (y[0] - target) - a * target, jnp.ones_like(y[0])])
 
-    t, y, fired, steps, result = integrate_to_event_stiff(
-        rhs,
-        jnp.array([1.0, 0.0]),
-        (a, lam),
-        [lambda y, args: y[0] - 0.5],
-        (False,),
-        False,
-        rtol=1e-10,
-        atol=1e-10,
-        max_steps=1000,
-    )
+    t, y, fired, steps, result = _to_event(rhs, (a, lam), lambda y: y[0] - 0.5, False)
     return t, y, steps
 
 
@@ -139,7 +134,7 @@ def run_impact():
 @pytest.mark.parametrize("fields, v_in", CREEPS)
 def test_creep_agrees_with_radau(fields, v_in, run_impact):
     params = im.Params(**fields)
-    assert float(creep_stiffness(Coefficients.from_params(params), 1e-6 * v_in)) > 1e3
+    assert float(creep_stiffness(Coefficients.from_params(params), V_FLOOR * v_in)) > 1e3
     r = run_impact(params, v_in)
     ref = impact_reference(params, v_in, method="Radau")
     E_in = ref["E_in"]
@@ -169,10 +164,10 @@ def test_stiff_and_explicit_agree_where_both_run(monkeypatch):
     # stiffness ~ 2.4e4: the explicit integrator still finishes (in ~5000 steps)
     fields = dict(R=3.3546e-4, eps=1.0, Vt=0.0, eta=0.049787, delta=3.059e-7, h_film=4.54e-5)
     params, v_in = im.Params(**fields), 0.36788
-    stiffness = float(creep_stiffness(Coefficients.from_params(params), 1e-6 * v_in))
+    stiffness = float(creep_stiffness(Coefficients.from_params(params), V_FLOOR * v_in))
     assert 1e3 < stiffness < 1e5
     stiff, segments = jax.jit(impact_with_segments)(params, v_in)
-    monkeypatch.setattr(machine, "CREEP_STIFFNESS", np.inf)
+    monkeypatch.setattr(phases, "CREEP_STIFFNESS", np.inf)
     explicit = jax.jit(lambda p, v: impact_with_segments(p, v)[0])(params, v_in)
     assert int(explicit.num_steps) > 10 * int(stiff.num_steps)
     E_in = float(stiff.E_in)
