@@ -24,6 +24,7 @@ Events: located on the step map itself (`_locate`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 
 import jax
@@ -62,6 +63,10 @@ def _solve(jac, b, hj, implicit):
     return b + hj * (jac[:, 0] * xi + jac[:, 1] * xj)
 
 
+# jit: the step is traced once per field, not at each of its ~6 uses (the loop, event
+# location, Newton's JVP); every impact program traces this loop whether or not a member
+# creeps, and this took its trace + lowering from 3.3 to 2.0 s (bench_ab.py), identical results.
+@functools.partial(jax.jit, static_argnames=("rhs", "implicit"))
 def extrapolated_step(rhs, y, h, k0, args, implicit=(0, 1)):
     """One step of size h from y (k0 = rhs(y)): `(y1, error estimate, rhs(y1))`."""
     jac = _jacobian_columns(rhs, y, args, implicit)
