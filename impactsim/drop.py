@@ -21,6 +21,7 @@ from .flight import _check_method, _fall, _rise
 from .impact import ImpactResult, impact_forward, impact_masked, impact_with_segments
 from .impact import _as_dict as _impact_as_dict
 from .impact import _from_dict as _impact_from_dict
+from .machine import may_creep
 from .params import Params
 from .results import (
     RESULTS,
@@ -100,6 +101,8 @@ class _Options(eqx.Module):
     # False: impacts without their custom JVP (forward mode only), for a caller that puts
     # one custom JVP around a whole batch of bounces (the fits: `autodiff.batch_jvp`)
     custom_jvp: bool = eqx.field(static=True, default=True)
+    # False: no film is possible (`machine.may_creep`), the impacts leave out the creep
+    creep: bool = eqx.field(static=True, default=True)
 
 
 def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
@@ -115,7 +118,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     flight = dict(method=opts.flight, max_steps=opts.max_steps)
     down = _fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
     v_in = jnp.where(falls, down.speed, v_spare)
-    solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps)
+    solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps, creep=opts.creep)
     if opts.segments:
         hit, segments = impact_with_segments(params, v_in, masked=~falls, **solver)
     elif opts.custom_jvp:
@@ -168,9 +171,12 @@ def _check_height(params: Params, H0, name="H0"):
         )
 
 
-def _check_options(params, rtol, atol, max_steps, flight_method, segments=False):
+def _check_options(params, rtol, atol, max_steps, flight_method, segments=False, creep=None):
+    """The options of a drop's program; `creep`: whether its impacts can creep through a
+    film (default: as `params` allow, `machine.may_creep`)."""
     _check_method(params, flight_method, "flight")  # an unknown or impossible flight method
-    return _Options(rtol, atol, max_steps, flight_method, segments)
+    creep = may_creep(params) if creep is None else bool(creep)
+    return _Options(rtol, atol, max_steps, flight_method, segments, creep=creep)
 
 
 def _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=False):

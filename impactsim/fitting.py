@@ -33,6 +33,7 @@ from jaxtyping import Array, Float, Int
 from . import aot
 from .autodiff import batch_jvp
 from .drop import _check_drop_params, _check_options, _Options, bounce_from_energy
+from .machine import may_creep
 from .params import FIELD_RANGES, Params
 from .results import is_concrete
 from .returnmap import ReturnMap
@@ -586,7 +587,9 @@ def _build_problem(
             f"{n_data} data points and {len(prior_by_entry)} priors cannot determine "
             f"{len(names)} free parameters"
         )
-    opts = _check_options(per_set[sets[0]], rtol, atol, max_steps, "auto")
+    # the creep's integrator only if some set has a film, or its thickness is fitted
+    creep = "h_film" in fields or any(may_creep(per_set[s]) for s in sets)
+    opts = _check_options(per_set[sets[0]], rtol, atol, max_steps, "auto", creep=creep)
     return _Problem(
         sets=sets,
         data=data,

@@ -19,7 +19,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from . import aot, forces
 from .autodiff import jacobian_jvp
-from .machine import ledger, run_machine
+from .machine import ledger, may_creep, run_machine
 from .params import Params
 from .phases import (
     APPROACH,
@@ -118,19 +118,21 @@ def _masked(end: PhaseEnd, active):
 
 
 def _impact_floats(
-    params: Params, v_in, rtol, atol, max_steps, backend, segments=False, masked=False
+    params: Params, v_in, rtol, atol, max_steps, backend, segments=False, masked=False, creep=True
 ):
     """The impact as a dict of float scalars (the differentiable core).
 
     `masked`: skip every phase before its first step (a batch member that is not used; the
     result is then meaningless but finite and cheap). With `segments`, also the start
     (time, s, v), units and duration of every phase, in the order of `SEGMENT_PHASES` (what
-    `trajectory` needs to sample positions inside it).
+    `trajectory` needs to sample positions inside it). `creep`: as for `run_machine`.
     """
     inputs = _input_result(params, v_in)
     masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
     if backend == "rk":
-        options = dict(rtol=rtol, atol=atol, max_steps=max_steps, v_floor_ratio=V_FLOOR)
+        options = dict(
+            rtol=rtol, atol=atol, max_steps=max_steps, v_floor_ratio=V_FLOOR, creep=creep
+        )
         out, seg, result = run_machine(params, v_in, masked, inputs, **options)
     else:
         phase_backend = {"rk-phases": "rk", "diffrax": "diffrax"}[backend]
@@ -313,7 +315,7 @@ def _input_result(params: Params, v_in) -> RESULTS:
 
 
 def impact_with_segments(
-    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384, masked=False
+    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384, masked=False, creep=True
 ) -> tuple[ImpactResult, dict]:
     """An impact and its phases as segments (arrays over `SEGMENT_PHASES`): start time,
     initial gap and speed, length and speed units, duration, and whether the phase ran.
@@ -322,14 +324,21 @@ def impact_with_segments(
     custom JVP of `impact`, so use `impact` for derivatives.
     """
     out, seg = _impact_floats(
-        params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked
+        params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked, creep=creep
     )
     return _result(v_in, out), seg
 
 
 @eqx.filter_jit
 def _impact_jit(
-    params: Params, v_in, rtol: float, atol: float, max_steps: int, backend: str, masked=False
+    params: Params,
+    v_in,
+    rtol: float,
+    atol: float,
+    max_steps: int,
+    backend: str,
+    masked=False,
+    creep: bool = True,
 ):
     dynamic, static = eqx.partition(params, eqx.is_array)
 
@@ -337,26 +346,33 @@ def _impact_jit(
         # `masked` is an input, not a closure: a custom JVP must not close over tracers
         dynamic, v, masked = x
         p = eqx.combine(dynamic, static)
-        return _impact_floats(p, v, rtol, atol, max_steps, backend, masked=masked > 0.5)
+        return _impact_floats(
+            p, v, rtol, atol, max_steps, backend, masked=masked > 0.5, creep=creep
+        )
 
     masked = jnp.asarray(masked, jnp.float64)
     return _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
 
 
-def impact_masked(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
+def impact_masked(
+    params: Params, v_in, masked, *, rtol, atol, max_steps, creep=True
+) -> ImpactResult:
     """`impact` for a batch or scan member that may be unused (`masked`): its phases are
-    all skipped, so it costs nothing and cannot fail. For `drop` and `return_map`."""
-    return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked)
+    all skipped, so it costs nothing and cannot fail. For `drop` and `return_map`.
+    `creep`: as for `machine.run_machine`."""
+    return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked, creep)
 
 
-def impact_forward(params: Params, v_in, masked, *, rtol, atol, max_steps) -> ImpactResult:
+def impact_forward(
+    params: Params, v_in, masked, *, rtol, atol, max_steps, creep=True
+) -> ImpactResult:
     """`impact_masked` without the custom JVP: derivatives in forward mode only, through
     the solver's loop itself. For a caller that puts one custom JVP around a whole batch
     (the fits, `autodiff.batch_jvp`): JAX then batches the derivative program once, over
     the tangents, where a custom JVP inside the batch is batched over the tangents and
     again over the batch (the fit's Jacobian traced in 7.0 s, now 5.4 s:
     `benchmarks/README.md`)."""
-    out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked)
+    out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked, creep=creep)
     return _result(v_in, out)
 
 
@@ -422,7 +438,8 @@ def impact(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     v_in = jnp.asarray(v_in, jnp.float64)
-    options = (rtol, atol, max_steps, backend)
+    # static: the creep's integrator only where a film is possible (`machine.may_creep`)
+    options = (rtol, atol, max_steps, backend, False, may_creep(params))
     if is_concrete((params, v_in)):  # at top level: a program a later process can load
         out = aot.call_with_params(
             "impact", lambda p, v: _as_dict(_impact_jit(p, v, *options)), params, v_in,

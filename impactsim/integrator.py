@@ -342,31 +342,30 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
     `fired`: one flag per condition, the one that crossed at the end. Returns `(theta,
     index)`: the fraction of the step (no tangent) and the condition that fires there.
+
+    A condition can cross twice inside one step and show no sign change at its ends: a
+    grain that rises just past the rupture gap and falls back turns (the speed event
+    fires) above s_c. So every other condition is checked at the located point; one that
+    has already crossed fired earlier, and is located on (0, theta) in a second round.
+    Both rounds are one loop, so that the program holds the interpolant once: for the
+    stiff integrator each evaluation is a whole step, and its three copies were a quarter
+    of the compiled size of every impact program with traced parameters.
     """
-    index = jnp.argmax(fired)
 
-    def interpolated_value(theta):
-        return values(interpolant(theta))[index]
+    def search(carry):
+        rnd, index, theta_max, g_hi, _, _ = carry
+        theta, g_at = illinois(lambda f: values(interpolant(f * theta_max)), index, g, g_hi, active)
+        theta, g_at = jax.lax.stop_gradient((theta * theta_max, g_at))
+        earlier, any_earlier = first_true(
+            [(index != i) & crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
+        )
+        again = active & any_earlier & (rnd == 0)  # the second round does not check again
+        index = jnp.where(again, jnp.argmax(jnp.stack(earlier)), index)
+        return rnd + 1, index, theta, g_at, theta, again
 
-    theta = jax.lax.stop_gradient(illinois(interpolated_value, g[index], g_end[index], active))
-
-    # A condition can cross twice inside one step and show no sign change at its ends: a
-    # grain that rises just past the rupture gap and falls back turns (the speed event
-    # fires) above s_c. So check every other condition at the located point; one that has
-    # already crossed fired earlier, and is located on (0, theta) instead.
-    g_at = jax.lax.stop_gradient(values(interpolant(theta)))
-    earlier, any_earlier = first_true(
-        [(index != i) & crossed(g[i], g_at[i], d) for i, d in enumerate(directions)]
-    )
-    any_earlier = active & any_earlier
-    index = jnp.where(any_earlier, jnp.argmax(jnp.stack(earlier)), index)
-    theta_before = theta
-
-    def interpolated_earlier(fraction):
-        return values(interpolant(fraction * theta_before))[index]
-
-    fraction = illinois(interpolated_earlier, g[index], g_at[index], any_earlier)
-    theta = jax.lax.stop_gradient(jnp.where(any_earlier, fraction * theta_before, theta))
+    one = jnp.ones_like(g_end[0])
+    init = (0, jnp.argmax(fired), one, g_end, one, jnp.ones((), bool))
+    _, index, _, _, theta, _ = jax.lax.while_loop(lambda c: c[5], search, init)
     return theta, index
 
 
@@ -392,19 +391,26 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active):
     return y_theta + correction * dy_dtheta, correction
 
 
-def illinois(fn, g_lo, g_hi, active):
-    """A root of fn on (0, 1) by Illinois regula falsi, given fn(0) = g_lo, fn(1) = g_hi.
+def illinois(fn, index, g_lo, g_hi, active):
+    """A root of fn(theta)[index] on (0, 1) by Illinois regula falsi, given fn's values
+    g_lo at 0 and g_hi at 1 (fn returns every condition, so that the caller has them all
+    at the root without evaluating fn there again).
 
-    Returns the best point evaluated, to ~1e-12 of the bracket (fn is cheap here).
+    Returns `(theta, fn(theta))` at the best point evaluated (or the better end), to
+    ~1e-12 of the bracket.
     """
+    g_lo_all, g_hi_all = g_lo, g_hi
+    g_lo, g_hi = g_lo[index], g_hi[index]
     g_tol = 1e-12 * (jnp.abs(g_lo) + jnp.abs(g_hi))
     zero = jnp.zeros_like(g_lo)
+    start_at_hi = jnp.abs(g_hi) < jnp.abs(g_lo)
 
     def step(carry):
-        lo, hi, g_lo, g_hi, side, it, best, g_best = carry
+        lo, hi, g_lo, g_hi, side, it, best, g_best, at_best = carry
         theta = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
         theta = jnp.where(jnp.isfinite(theta) & (theta > lo) & (theta < hi), theta, 0.5 * (lo + hi))
-        g_theta = fn(theta)
+        at_theta = fn(theta)
+        g_theta = at_theta[index]
         same_as_lo = (g_theta > 0) == (g_lo > 0)
         # Illinois: halve the stale end's value when the same end is kept twice
         g_hi = jnp.where(same_as_lo & (side == 1), 0.5 * g_hi, g_hi)
@@ -418,13 +424,14 @@ def illinois(fn, g_lo, g_hi, active):
         better = jnp.abs(g_theta) < g_best
         best = jnp.where(better, theta, best)
         g_best = jnp.where(better, jnp.abs(g_theta), g_best)
-        return lo, hi, g_lo, g_hi, jnp.where(same_as_lo, 1, -1), it + 1, best, g_best
+        at_best = jnp.where(better, at_theta, at_best)
+        side = jnp.where(same_as_lo, 1, -1)
+        return lo, hi, g_lo, g_hi, side, it + 1, best, g_best, at_best
 
     def going(carry):
-        lo, hi, _, _, _, it, _, g_best = carry
+        lo, hi, _, _, _, it, _, g_best, _ = carry
         return active & (hi - lo > _LOCATE_TOL) & (g_best > g_tol) & (it < _LOCATE_ITERATIONS)
 
-    start_at_hi = jnp.abs(g_hi) < jnp.abs(g_lo)
     init = (
         zero,
         zero + 1.0,
@@ -434,5 +441,7 @@ def illinois(fn, g_lo, g_hi, active):
         0,
         jnp.where(start_at_hi, 1.0, 0.0) + zero,
         jnp.minimum(jnp.abs(g_lo), jnp.abs(g_hi)),
+        jnp.where(start_at_hi, g_hi_all, g_lo_all),
     )
-    return jax.lax.while_loop(going, step, init)[6]
+    out = jax.lax.while_loop(going, step, init)
+    return out[6], out[8]

@@ -26,6 +26,7 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from . import forces
@@ -331,13 +332,26 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     fired = jnp.arange(2) == st.index
     # the conditions read the gap and the speed only: the interpolant keeps those two
     firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
-    fraction, index, y_event = event_in_step(*firing_step, hit, components=(0, 1))
-    t_event = st.t + fraction * h
+    on_event = st.h == 0  # `_creep_through_film` ended it on its event (no step has h = 0)
+    fraction, index, y_event = event_in_step(*firing_step, hit & ~on_event, components=(0, 1))
+    index = jnp.where(on_event, st.index, index)
+    y_event = jnp.where(on_event, st.y, y_event)
+    t_event = st.t + jnp.where(on_event, 0.0, fraction) * h
     located = dataclasses.replace(
         state, stepper=dataclasses.replace(st, index=index.astype(jnp.int32))
     )
     ended = _end_phase(located, y_event, t_event, args[0].scales, problem)
     return jax.tree.map(lambda a, b: jnp.where(hit, a, b), ended, state)
+
+
+def may_creep(params: Params) -> bool:
+    """Can any member creep through a film? False only when `h_film` is known to be 0 while
+    tracing (a concrete value: the parameters are not traced). Then the program leaves out
+    the creep's stiff integrator, a third of the compiled size of an impact program, which
+    most programs (every one with a film-free `Params` closed over) never need."""
+    if isinstance(params.h_film, jax.core.Tracer):
+        return True
+    return bool(np.any(np.asarray(params.h_film) > 0))
 
 
 def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) -> _State:
@@ -364,26 +378,29 @@ def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) 
         backend="stiff",
         t1=problem.t_max,
     )
-    scales = Scales.of(film, v_in, coef.ms)
     elapsed = end.duration * v_in / film  # the machine's approach carries its time in y[6]
     y = jnp.concatenate(
-        [jnp.stack([end.s / film, end.v / v_in]), end.losses / scales.E, jnp.reshape(elapsed, (1,))]
+        [
+            jnp.stack([end.s / film, end.v / v_in]),
+            end.losses / Scales.of(film, v_in, coef.ms).E,
+            elapsed[None],
+        ]
     )
     failed = end.result != RESULTS.successful
-    stepper = dataclasses.replace(
+    # On its event: the machine's first round books it (`_locate_and_end`, h = 0 says the
+    # state is on the event), so that the program holds the booking once, not twice.
+    on_event = dataclasses.replace(
         state.stepper,
+        y=y,
+        t=elapsed,
+        h=jnp.zeros_like(elapsed),
+        located=~failed,
         index=jnp.where(end.fired[1], 1, 0).astype(jnp.int32),
         steps_total=state.stepper.steps_total + end.num_steps,
+        phase=jnp.where(failed, DONE, state.stepper.phase),
+        result=RESULTS.where(failed, end.result, state.stepper.result),
     )
-    ended = _end_phase(dataclasses.replace(state, stepper=stepper), y, elapsed, scales, problem)
-    ended = dataclasses.replace(
-        ended,
-        stepper=dataclasses.replace(
-            ended.stepper,
-            phase=jnp.where(failed, DONE, ended.stepper.phase),
-            result=RESULTS.where(failed, end.result, ended.stepper.result),
-        ),
-    )
+    ended = dataclasses.replace(state, stepper=on_event)
     return jax.tree.map(lambda a, b: jnp.where(creeping, a, b), ended, state)
 
 
@@ -435,6 +452,7 @@ def run_machine(
     max_steps: int,
     t_max: float = 1e6,
     v_floor_ratio: float,
+    creep: bool = True,
 ):
     """One impact through the machine.
 
@@ -445,6 +463,7 @@ def run_machine(
     - `inputs`: the result of checking the inputs (the machine's result starts from it).
     - `rtol`, `atol`, `max_steps`: as for `impact` (`max_steps` per phase); `t_max`: the
       time budget of a phase in its units; `v_floor_ratio`: the capture speed over v_in.
+    - `creep`: hold the stiff creep through a film (`may_creep`; a static Python bool).
 
     **Returns:**
 
@@ -506,8 +525,9 @@ def run_machine(
         jnp.where(has_film, film, _overlap_unit(coef, v_in)),
         v_in,
     )
-    creeping = ~masked & creeps(coef, params.h_film, problem.v_floor)
-    state = _creep_through_film(state, creeping, film, v_in, problem)
+    if creep:
+        creeping = ~masked & creeps(coef, params.h_film, problem.v_floor)
+        state = _creep_through_film(state, creeping, film, v_in, problem)
     # every carry batched and with a tangent from the start (see `autodiff.anchored`)
     state = anchored(state, [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)])
     state = jax.lax.while_loop(

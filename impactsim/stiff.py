@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .integrator import finish_at_event, locate_in_step, step_to_event
+from .integrator import finish_at_event, locate_in_step, newton_to_event, step_to_event
 from .results import RESULTS
 
 SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
@@ -44,12 +44,14 @@ _LAST = np.concatenate([[False] * (n - 2) + [True] for n in SUBSTEPS if n > 1])
 
 
 def _jacobian_columns(rhs, y, args, implicit):
-    """d rhs / d y_i for i in `implicit`, as an (n, len(implicit)) array."""
-    columns = []
-    for i in implicit:
-        tangent = jnp.zeros_like(y).at[i].set(1.0)
-        columns.append(jax.jvp(lambda z: rhs(z, args), (y,), (tangent,))[1])
-    return jnp.stack(columns, axis=-1)
+    """d rhs / d y_i for i in `implicit`, as an (n, len(implicit)) array (one JVP, batched
+    over the columns: half the program of one JVP per column)."""
+    tangents = jnp.asarray(np.eye(y.shape[0])[list(implicit)], y.dtype)
+
+    def column(tangent):
+        return jax.jvp(lambda z: rhs(z, args), (y,), (tangent,))[1]
+
+    return jax.vmap(column, out_axes=-1)(tangents)
 
 
 def _solve(jac, b, hj, implicit):
@@ -113,8 +115,9 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
     stiff (relaxing at a rate ~ 1 / step), and put the capture hundreds of step sizes
     off; the extrapolation has no dense output of its own. So `integrator.locate_in_step`
     runs on theta -> step(y, theta h) (each evaluation a step, ~40 field evaluations), and
-    only if some member has an event (`_if_any`). Last, one Newton correction with the step
-    map's exact derivative in theta carries the implicit-function-theorem tangent.
+    only if some member has an event (`_if_any`). Last, `integrator.newton_to_event` from
+    the step map's state at the root, with the map's exact theta-derivative, carries the
+    implicit-function-theorem tangent (both from one JVP of the step in theta).
 
     Returns `(fraction, index, y_event)`, as `integrator.event_in_step`.
     """
@@ -125,14 +128,16 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
 
     def locate(carry):
         theta, index = locate_in_step(values, on_step_map, g, g_end, fired, directions, active)
-        value, slope = jax.jvp(
-            lambda th: values(step(y, th * h, k)[0])[index], (theta,), (jnp.ones_like(theta),)
+        # dy/dtheta of the step map itself, not h f(y_theta): off the slow manifold by the
+        # tolerance, f is wrong by lam * tol (4e-4 in the event time's derivative at
+        # lam = 1e7). The state at theta and its theta-derivative come from one JVP.
+        y_theta, dy_dtheta = jax.jvp(
+            lambda th: step(y, th * h, k)[0], (theta,), (jnp.ones_like(theta),)
         )
-        slope = jax.lax.stop_gradient(slope)
-        usable = (slope != 0) & jnp.isfinite(slope)
-        correction = jnp.where(usable, -value / jnp.where(usable, slope, 1.0), 0.0)
-        theta = theta + jnp.clip(correction, -theta, 1.0 - theta)
-        return theta, index, step(y, theta * h, k)[0]
+        y_event, correction = newton_to_event(
+            lambda z: values(z)[index], y_theta, dy_dtheta, theta, active
+        )
+        return theta + correction, index, y_event
 
     start = (jnp.zeros_like(h), jnp.argmax(fired), y)
     return _if_any(active, locate, start)

@@ -39,6 +39,7 @@ from .fitting import (
     to_unconstrained,
 )
 from .flight import stokes_path
+from .machine import may_creep
 from .params import FIELD_RANGES, Params
 from .results import RESULTS
 from .tracking import _check_record, fit_flights, noise_estimate
@@ -296,7 +297,8 @@ def fit_trajectory(
         raise ValueError(f"prior on {sorted(unknown)}, which are not free ({names})")
     if int(used.sum()) <= len(names):
         raise ValueError(f"only {int(used.sum())} frames above the bridge range")
-    opts = _check_options(params, 1e-10, 1e-10, 16384, "auto")
+    creep = "h_film" in free or may_creep(params)
+    opts = _check_options(params, 1e-10, 1e-10, 16384, "auto", creep=creep)
     problem = _TrackProblem(
         track=Track(jnp.asarray(t[used]), jnp.asarray(s[used]), sigma),
         params={"trajectory": params},

@@ -12,6 +12,7 @@ import pytest
 import impactsim as im
 from impactsim import phases
 from impactsim.impact import V_FLOOR, impact_with_segments
+from impactsim.machine import may_creep
 from impactsim.phases import Coefficients, creep_stiffness
 from impactsim.reference import impact_reference
 from impactsim.stiff import extrapolated_step, integrate_to_event_stiff
@@ -191,3 +192,19 @@ def test_a_batch_with_creeping_members_matches_its_members_alone(run_impact):
         E_in = float(alone.E_in)
         for key in ("E_out", "loss_dry", "loss_cap", "loss_visc"):
             assert abs(float(getattr(out, key)[i]) - float(getattr(alone, key))) < 1e-9 * E_in
+
+
+def test_film_free_programs_leave_the_creep_out():
+    """The creep's integrator is compiled only where a film is possible: not for a film-free
+    `Params` closed over (its h_film known while tracing), with the same results."""
+    p = im.Params(Vt=0.1)
+    assert not may_creep(p) and may_creep(p.replace(h_film=1e-5))
+    seen = []
+    jax.jit(lambda h: seen.append(may_creep(p.replace(h_film=h))) or h)(0.0)
+    assert seen == [True]  # traced: not known, kept
+    closed = jax.jit(lambda v: im.impact(p, v).v_out).lower(0.6).as_text()
+    traced = jax.jit(lambda q, v: im.impact(q, v).v_out).lower(p, 0.6).as_text()
+    assert len(closed) < 0.8 * len(traced)  # measured: 0.70
+    without, within = im.impact(p, 0.6), jax.jit(im.impact)(p, 0.6)
+    for key in ("v_out", "E_out", "loss_dry", "loss_cap", "loss_visc", "t_end"):
+        np.testing.assert_allclose(getattr(without, key), getattr(within, key), rtol=1e-14)
