@@ -117,28 +117,48 @@ def report(fields: dict, out: dict, elapsed: float, seed: int) -> None:
 
 
 def compare_with_radau(fields, speeds, out, k: int) -> None:
+    """The first k film cases against scipy's Radau (BDF where Radau fails: the reference
+    finds no event); cases where both fail are counted, not compared."""
     import impactsim as im
     from impactsim.reference import impact_reference
 
     film = np.where(fields["h_film"] > 0)[0][:k]
     worst = {key: 0.0 for key in OUTPUTS}
+    over, failed, fallback = [], [], 0
     start = time.perf_counter()
     for i in film:
         params = im.Params(**{f: float(fields[f][i]) for f in FIELDS})
-        ref = impact_reference(params, float(speeds[i]), method="Radau")
+        ref = None
+        for method in ("Radau", "BDF"):
+            try:
+                ref = impact_reference(params, float(speeds[i]), method=method)
+                break
+            except RuntimeError:
+                fallback += method == "Radau"
+        if ref is None:
+            failed.append(int(i))
+            continue
+        case = 0.0
         for key in OUTPUTS:
             scale = {"t_end": abs(ref["t_end"]), "v_out": float(speeds[i])}.get(key, ref["E_in"])
-            worst[key] = max(worst[key], abs(float(out[key][i]) - ref[key]) / scale)
+            difference = abs(float(out[key][i]) - ref[key]) / scale
+            worst[key] = max(worst[key], difference)
+            case = max(case, difference)
+        if case > 1e-6:
+            over.append(int(i))
     print(
-        f"{len(film)} film cases against scipy Radau (rtol = atol = 1e-10), "
-        f"{time.perf_counter() - start:.0f} s; the largest difference, over E_in (energies), "
-        "v_in (v_out) and t_end:"
+        f"{len(film)} film cases against scipy Radau (rtol = atol = 1e-10; BDF for {fallback} "
+        f"where Radau found no event), {time.perf_counter() - start:.0f} s; the largest "
+        "difference, over E_in (energies), v_in (v_out) and t_end:"
     )
     print("  " + ", ".join(f"{key} {value:.1e}" for key, value in worst.items()))
+    print(f"  cases over 1e-6: {len(over)} {over[:10]}; both references failed: {failed[:10]}")
 
 
 def stiff_cost(rounds: int = 3) -> None:
-    """10^4 impacts without a film, and the same with 1 % creeping grains (medians)."""
+    """10^4 impacts without a film; the same with 1 % of them through a film that does not
+    creep (eta 1 mPa s, the explicit integrator); and with those 1 % creeping (eta 0.27 Pa s,
+    the stiff integrator). Medians of `rounds`, alternating."""
     import statistics
 
     import jax
@@ -152,30 +172,39 @@ def stiff_cost(rounds: int = 3) -> None:
     base = {k: np.full(n, float(getattr(im.Params(), k))) for k in FIELDS}
     base["Vt"] = rng.uniform(0.0, 0.5, n)
     speeds = rng.uniform(0.05, 2.0, n)
-    creeping = dict(base, **{k: base[k].copy() for k in ("eta", "h_film", "delta")})
     pick = rng.choice(n, n // 100, replace=False)
-    creeping["eta"][pick], creeping["h_film"][pick] = 0.27, 84e-6
-    creeping["delta"][pick] = rng.uniform(1e-6, 3e-6, len(pick))
+    delta = rng.uniform(1e-6, 3e-6, len(pick))
+    batches = {"without a film": base}
+    for name, eta in (("1 % through a film, explicit", 1e-3), ("1 % creeping, stiff", 0.27)):
+        fields = dict(base, **{k: base[k].copy() for k in ("eta", "h_film", "delta")})
+        fields["eta"][pick], fields["h_film"][pick], fields["delta"][pick] = eta, 84e-6, delta
+        batches[name] = fields
     program = jax.jit(jax.vmap(lambda f, v: im.impact(im.Params(**f), v, throw=False)))
-    times = {}
-    for name, fields in (("without a film", base), ("with 1 % creeping", creeping)):
-        batch = {k: jnp.asarray(fields[k]) for k in FIELDS}
-        out = jax.block_until_ready(program(batch, jnp.asarray(speeds)))  # compiled once
+    inputs = {name: {k: jnp.asarray(f[k]) for k in FIELDS} for name, f in batches.items()}
+    v = jnp.asarray(speeds)
+    times = {name: [] for name in batches}
+    for name, batch in inputs.items():
+        out = jax.block_until_ready(program(batch, v))  # compiled once, for all three
         failed = int(np.sum(np.asarray(code_of(out.result)) != 0))
-        times[name] = []
-        for _ in range(rounds):
-            start = time.perf_counter()
-            jax.block_until_ready(program(batch, jnp.asarray(speeds)))
-            times[name].append(time.perf_counter() - start)
         steps = np.asarray(out.num_steps)
         print(
-            f"  {name}: {statistics.median(times[name]):.3f} s per 10^4 "
-            f"(mean steps {steps.mean():.1f}, max {steps.max()}, failed {failed})"
+            f"  {name}: mean steps {steps.mean():.1f}, max {steps.max()}, failed {failed}",
+            flush=True,
         )
-    ratio = statistics.median(times["with 1 % creeping"]) / statistics.median(
-        times["without a film"]
+    for _ in range(rounds):
+        for name, batch in inputs.items():
+            start = time.perf_counter()
+            jax.block_until_ready(program(batch, v))
+            times[name].append(time.perf_counter() - start)
+    median = {name: statistics.median(t) for name, t in times.items()}
+    for name, t in median.items():
+        print(f"  {name}: {t:.3f} s per 10^4")
+    creeping = median["1 % creeping, stiff"]
+    print(
+        f"  cost ratio, 1 % creeping / none: {creeping / median['without a film']:.2f}; "
+        f"/ the same 1 % through a film that does not creep: "
+        f"{creeping / median['1 % through a film, explicit']:.2f}"
     )
-    print(f"  cost ratio, 1 % creeping / none: {ratio:.2f}")
 
 
 def gradients(fields, speeds, k: int) -> None:

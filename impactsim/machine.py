@@ -22,6 +22,7 @@ by one, and the tests hold the two to each other.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import equinox as eqx
 import jax
@@ -31,6 +32,7 @@ from jaxtyping import Array, Bool, Float
 
 from . import forces
 from .autodiff import anchored
+from .batching import run_on_active
 from .integrator import control_step, crossed, event_in_step, first_true, rk_step
 from .params import Params
 from .phases import (
@@ -346,12 +348,34 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
 
 def may_creep(params: Params) -> bool:
     """Can any member creep through a film? False only when `h_film` is known to be 0 while
-    tracing (a concrete value: the parameters are not traced). Then the program leaves out
-    the creep's stiff integrator, a third of the compiled size of an impact program, which
-    most programs (every one with a film-free `Params` closed over) never need."""
-    if isinstance(params.h_film, jax.core.Tracer):
-        return True
-    return bool(np.any(np.asarray(params.h_film) > 0))
+    tracing: a concrete value (parameters closed over, not traced), or the concrete value
+    under a derivative or a batch taken outside `jit` (`jax.grad(...)(params)`). Then the
+    program leaves out the creep's stiff integrator, a third of the compiled size of an
+    impact program, which most programs never need; at that value, the program with the
+    creep (inactive) has the same outputs and derivatives."""
+    h_film = params.h_film
+    while isinstance(h_film, jax.core.Tracer):
+        if isinstance(h_film, _JVP_TRACERS):
+            h_film = h_film.primal
+        elif isinstance(h_film, _BATCH_TRACERS):
+            h_film = h_film.val
+        else:  # traced under jit: the value is not known
+            return True
+    return bool(np.any(np.asarray(h_film) > 0))
+
+
+def _tracer_types(module: str, names: tuple[str, ...]) -> tuple[type, ...]:
+    # JAX's own modules (not public): where a version lacks them, `may_creep` keeps the creep
+    try:
+        found = importlib.import_module(module)
+    except ImportError:
+        return ()
+    return tuple(t for t in (getattr(found, n, None) for n in names) if isinstance(t, type))
+
+
+# the tracers that carry their values (a derivative or a batch taken outside jit)
+_JVP_TRACERS = _tracer_types("jax._src.interpreters.ad", ("JVPTracer", "LinearizeTracer"))
+_BATCH_TRACERS = _tracer_types("jax._src.interpreters.batching", ("BatchTracer",))
 
 
 def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) -> _State:
@@ -360,24 +384,21 @@ def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) 
     machine's: booked as the machine books its approach, then on to contact (or caught).
 
     Its own loop, not a step type of the machine's: under `vmap` every member would pay for
-    a step that one of them needs. A batch without a creeping member runs it zero times.
+    a step that one of them needs; and under `vmap` it runs on the creeping members only,
+    gathered in blocks. A batch without a creeping member runs it zero times.
     """
     coef = problem.coef
-    end = run_phase(
-        APPROACH_CREEP,
-        film,
-        -v_in,
-        coef,
-        film,
-        v_in,
-        problem.v_floor,
-        ~creeping,
-        rtol=problem.rtol,
-        atol=problem.atol,
-        max_steps=problem.max_steps,
-        backend="stiff",
-        t1=problem.t_max,
-    )
+    solver = dict(rtol=problem.rtol, atol=problem.atol, max_steps=problem.max_steps)
+
+    def creep(active, inputs):
+        film, v_in, coef, v_floor = inputs
+        return run_phase(
+            APPROACH_CREEP, film, -v_in, coef, film, v_in, v_floor, ~active,
+            **solver, backend="stiff", t1=problem.t_max,
+        )  # fmt: skip
+
+    # under `vmap`, on the creeping members alone (`batching.run_on_active`)
+    end = run_on_active(creep, creeping, (film, v_in, coef, problem.v_floor))
     elapsed = end.duration * v_in / film  # the machine's approach carries its time in y[6]
     y = jnp.concatenate(
         [

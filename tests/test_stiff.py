@@ -200,8 +200,16 @@ def test_film_free_programs_leave_the_creep_out():
     p = im.Params(Vt=0.1)
     assert not may_creep(p) and may_creep(p.replace(h_film=1e-5))
     seen = []
-    jax.jit(lambda h: seen.append(may_creep(p.replace(h_film=h))) or h)(0.0)
-    assert seen == [True]  # traced: not known, kept
+
+    def record(q):
+        seen.append(may_creep(q))
+        return q.eps
+
+    jax.jit(record)(p)  # traced under jit: not known, kept
+    jax.grad(record)(p)  # a derivative outside jit: its value is known
+    jax.vmap(lambda h: record(p.replace(h_film=h)))(jnp.asarray([0.0, 1e-5]))
+    jax.vmap(lambda h: record(p.replace(h_film=h)))(jnp.zeros(2))
+    assert seen == [True, False, True, False]
     closed = jax.jit(lambda v: im.impact(p, v).v_out).lower(0.6).as_text()
     traced = jax.jit(lambda q, v: im.impact(q, v).v_out).lower(p, 0.6).as_text()
     assert len(closed) < 0.8 * len(traced)  # measured: 0.70
