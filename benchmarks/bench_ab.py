@@ -6,7 +6,12 @@ for timing rounds in turn (A, B, A, B, ...), so both see the same machine load. 
 gives the median of the per-round ratios B/A and their range. Each version compiles with the
 XLA options it gives its own programs (`impactsim.compiler_options()`, where it has them):
 
-    python benchmarks/bench_ab.py /tmp/base . [--n 10000] [--rounds 7]
+    python benchmarks/bench_ab.py /tmp/base . [--n 10000] [--rounds 7] [--program traced]
+
+`--program`: Params closed over (`forward`, the default), every float field an input
+(`traced`: a sweep over parameters, a fit), or with d v_out / d (eps, Vt, delta) (`jac3`).
+The compiled program's size (lines of optimized HLO) is a load-free figure beside the
+compile time.
 """
 
 from __future__ import annotations
@@ -28,23 +33,41 @@ p = im.Params()
 rng = np.random.default_rng(0)
 v = jnp.asarray(rng.uniform(0.05, 2.0, n)); Vt = jnp.asarray(rng.uniform(0.0, 0.5, n))
 options = getattr(im, 'compiler_options', dict)() or None  # as the package compiles its own
-f = jax.jit(jax.vmap(lambda vt, v: im.impact(p.replace(Vt=vt), v)), compiler_options=options)
-t = time.perf_counter(); low = f.lower(Vt, v); lower = time.perf_counter() - t
+program = sys.argv[3]
+if program == "forward":  # Params closed over, Vt and v_in batched
+    fn, x = (lambda vt, v: im.impact(p.replace(Vt=vt), v)), Vt
+elif program == "traced":  # every float field an input, as a sweep over parameters has them
+    import equinox as eqx
+    dyn, static = eqx.partition(p.replace(Vt=0.1), eqx.is_array)
+    x = jax.tree.map(lambda a: jnp.full((n,), a), dyn)
+    x = eqx.tree_at(lambda d: d.Vt, x, Vt)
+    fn = lambda d, v: im.impact(eqx.combine(d, static), v)
+else:  # jac3: d v_out / d (eps, Vt, delta), what a fit's Jacobian takes
+    def fn(vt, v):
+        def v_out(e, vt, d):
+            return im.impact(p.replace(eps=e, Vt=vt, delta=d), v).v_out
+        out = im.impact(p.replace(Vt=vt), v)
+        return out, jax.jacfwd(v_out, argnums=(0, 1, 2))(p.eps, vt, p.delta)
+    x = Vt
+f = jax.jit(jax.vmap(fn), compiler_options=options)
+t = time.perf_counter(); low = f.lower(x, v); lower = time.perf_counter() - t
 t = time.perf_counter(); run = low.compile(); compile = time.perf_counter() - t
-out = run(Vt, v)
+out = run(x, v)
+out = out[0] if program == "jac3" else out
 print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).tolist()[:50],
-                      steps=float(np.mean(out.num_steps)), path=im.__file__)), flush=True)
+                      steps=float(np.mean(out.num_steps)), path=im.__file__,
+                      lines=run.as_text().count("\n"))), flush=True)
 for line in sys.stdin:
-    t = time.perf_counter(); jax.block_until_ready(run(Vt, v)); dt = time.perf_counter() - t
+    t = time.perf_counter(); jax.block_until_ready(run(x, v)); dt = time.perf_counter() - t
     print(json.dumps(dict(us=dt / n * 1e6)), flush=True)
 """
 
 
-def _start(path: str, n: int):
+def _start(path: str, n: int, program: str):
     env = {k: v for k, v in os.environ.items() if not k.startswith("IMPACTSIM_")}
     env["IMPACTSIM_CACHE_DIR"] = "off"  # both compile from scratch
     proc = subprocess.Popen(
-        [sys.executable, "-c", WORKER, os.path.abspath(path), str(n)],
+        [sys.executable, "-c", WORKER, os.path.abspath(path), str(n), program],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
@@ -59,10 +82,17 @@ def main() -> None:
     parser.add_argument("b", help="folder of version B")
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument(
+        "--program",
+        choices=("forward", "traced", "jac3"),
+        default="forward",
+        help="jit(vmap(impact)) with Params closed over (forward), with every float field "
+        "an input (traced), or with d v_out / d (eps, Vt, delta) (jac3)",
+    )
     args = parser.parse_args()
     workers = {}
     for name, path in (("A", args.a), ("B", args.b)):  # one at a time: compiles don't overlap
-        proc = _start(path, args.n)
+        proc = _start(path, args.n, args.program)
         workers[name] = (proc, json.loads(proc.stdout.readline()))
     info = {k: v[1] for k, v in workers.items()}
     rounds = {"A": [], "B": []}
@@ -81,7 +111,8 @@ def main() -> None:
         i = info[name]
         print(
             f"{name}: {i['path']}\n   trace+lower {i['lower']:.1f} s, XLA compile "
-            f"{i['compile']:.1f} s, {statistics.median(rounds[name]):.1f} us/impact "
+            f"{i['compile']:.1f} s ({i['lines']} lines of compiled HLO), "
+            f"{statistics.median(rounds[name]):.1f} us/impact "
             f"(range {min(rounds[name]):.1f}-{max(rounds[name]):.1f}), mean steps {i['steps']:.1f}"
         )
     print(

@@ -154,10 +154,10 @@ def test_creep_derivative_matches_finite_differences():
         return impact_with_segments(im.Params(**{**fields, "eta": eta}), v_in)[0].t_end
 
     eta = fields["eta"]
-    _, tangent = jax.jit(lambda e: jax.jvp(t_end, (e,), (1.0,)))(eta)
+    run = jax.jit(lambda e: jax.jvp(t_end, (e,), (1.0,)))  # its primal for the differences
+    _, tangent = run(eta)
     step = 1e-4 * eta
-    run = jax.jit(t_end)
-    central = (float(run(eta + step)) - float(run(eta - step))) / (2 * step)
+    central = (float(run(eta + step)[0]) - float(run(eta - step)[0])) / (2 * step)
     assert float(tangent) == pytest.approx(central, rel=1e-5)
 
 
