@@ -12,11 +12,14 @@ The ranges (log-uniform unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_s
 
     python benchmarks/bench_random_params.py [--n 10000] [--seed 0] [--reference 200]
         [--stiff-cost] [--gradients 500] [--geometry sphere-plate|sphere-sphere]
+        [--stokes [PNG]]
 
 `--reference K`: K of the film cases against scipy's Radau (a stiff method) at the same
 tolerance. `--stiff-cost`: a batch of 10^4 impacts without a film, timed beside the same
 batch with 1 % of it replaced by creeping grains (medians of 3). `--gradients K`: forward
 derivatives of every output by (eta, delta, h_film, v_in) for K sets, all finite?
+`--stokes [PNG]`: eps_wet against the Stokes number 0.1-10^4 through a film in one batch
+(and its plot).
 """
 
 from __future__ import annotations
@@ -229,6 +232,60 @@ def gradients(fields, speeds, k: int) -> None:
     print(f"{len(idx)} sets, d(outputs)/d(eta, delta, h_film, v_in): {bad.sum()} not finite")
 
 
+def stokes_line(n: int = 64, v_in: float = 0.5, h_film: float = 50e-6, Vt: float = 0.05):
+    """A 1 mm glass bead at v_in through a film of h_film, with eta set for Stokes numbers
+    St = m v_in / (6 pi eta R^2) log-spaced from 0.1 to 10^4 (Gondret et al. 2002's St):
+    the viscous regime from the overdamped creep (stiff) to nearly dry. Returns (fields,
+    speeds, St)."""
+    import impactsim as im
+
+    p = im.Params(h_film=h_film, Vt=Vt)
+    St = np.logspace(-1, 4, n)
+    fields = {k: np.full(n, float(getattr(p, k))) for k in FIELDS}
+    fields["eta"] = float(p.m) * v_in / (6 * np.pi * float(p.R) ** 2 * St)
+    return fields, np.full(n, v_in), St
+
+
+def stokes(plot: str | None) -> None:
+    """eps_wet = v_out / v_in against St through a film, in one batch."""
+    fields, speeds, St = stokes_line()
+    start = time.perf_counter()
+    out = run_batch(fields, speeds, chunk=len(St))
+    eps_wet = out["v_out"] / speeds
+    print(
+        f"eps_wet against St through a {fields['h_film'][0] * 1e6:.0f} um film, 1 mm glass at "
+        f"{speeds[0]} m/s, Vt = {fields['Vt'][0]}: {len(St)} impacts, "
+        f"{time.perf_counter() - start:.1f} s; failed {(out['code'] != 0).sum()}, "
+        f"creeping {out['creeps'].sum()}, captured {out['stuck'].sum()}, ledger over its "
+        f"largest term max {out['ledger_largest'].max():.1e}"
+    )
+    print(f"  {'St':>10}{'eta [Pa s]':>12}{'eps_wet':>10}{'steps':>7}  path")
+    for i in range(0, len(St), max(1, len(St) // 16)):
+        path = "stiff" if out["creeps"][i] else "explicit"
+        print(
+            f"  {St[i]:>10.3g}{fields['eta'][i]:>12.3g}{eps_wet[i]:>10.4f}"
+            f"{out['num_steps'][i]:>7}  {path}{' (captured)' if out['stuck'][i] else ''}"
+        )
+    if plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        creep = out["creeps"].astype(bool)
+        ax.semilogx(St, eps_wet, "-", color="0.6", lw=1)
+        ax.semilogx(St[creep], eps_wet[creep], "o", ms=3, label="stiff integrator (creep)")
+        ax.semilogx(St[~creep], eps_wet[~creep], "s", ms=3, label="explicit integrator")
+        ax.set_xlabel("Stokes number St = m v_in / (6 pi eta R^2)")
+        ax.set_ylabel("wet restitution eps_wet = v_out / v_in")
+        ax.set_title("1 mm glass bead, 50 um film, v_in = 0.5 m/s (model)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(plot, dpi=120)
+        print(f"  plot: {plot}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=10_000)
@@ -236,6 +293,7 @@ def main() -> None:
     parser.add_argument("--reference", type=int, default=0, metavar="K")
     parser.add_argument("--stiff-cost", action="store_true")
     parser.add_argument("--gradients", type=int, default=0, metavar="K")
+    parser.add_argument("--stokes", nargs="?", const="", default=None, metavar="PNG")
     parser.add_argument(
         "--geometry", default="sphere-plate", choices=("sphere-plate", "sphere-sphere")
     )
@@ -251,6 +309,8 @@ def main() -> None:
         gradients(fields, speeds, args.gradients)
     if args.stiff_cost:
         stiff_cost()
+    if args.stokes is not None:
+        stokes(args.stokes or None)
 
 
 if __name__ == "__main__":

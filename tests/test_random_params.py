@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-from bench_random_params import OUTPUTS, draw, run_batch  # noqa: E402
+from bench_random_params import OUTPUTS, draw, run_batch, stokes_line  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -42,3 +42,21 @@ def test_the_ledger_closes_on_its_largest_term(drawn):
     # plate with far more work than E_in (then the largest term is that work)
     fields, out = drawn
     assert np.max(out["ledger_largest"]) < 1e-8
+
+
+def test_wet_restitution_against_stokes_number_through_a_film():
+    # one batch from the overdamped creep (St 0.1, stiff) to nearly dry (St 10^4); the
+    # program of the draw above (same chunk): no compilation of its own
+    fields, speeds, St = stokes_line()
+    out = run_batch(fields, speeds, chunk=600)
+    assert np.all(out["code"] == 0) and np.all([np.isfinite(out[k]) for k in OUTPUTS])
+    assert np.max(out["ledger_largest"]) < 1e-8
+    creeps = out["creeps"].astype(bool)
+    assert creeps[St < 1].all() and not creeps[St > 100].any()  # both integrators
+    eps_wet = out["v_out"] / speeds
+    # more viscous (lower St), more loss: eps_wet rises with St, monotonically across the
+    # switch of integrators, from capture (no rebound below St ~ 10, Joseph et al. 2001)
+    # to below the dry eps
+    assert np.all(np.diff(eps_wet) >= -1e-9 * eps_wet.max())
+    assert np.all(out["stuck"][St < 5]) and not np.any(out["stuck"][St > 50])
+    assert 0.5 < eps_wet[-1] < float(fields["eps"][0])
