@@ -85,6 +85,7 @@ def _in_blocks(fn, n: int, active, operands):
 
         return i + 1, jax.tree.map(put, out, result)
 
-    shapes = jax.eval_shape(lambda a, x: jax.vmap(fn)(a, x), active, operands)
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    # one member's output shapes (not a trace of the work batched over all n members)
+    shapes = jax.eval_shape(fn, active[0], jax.tree.map(lambda x: x[0], operands))
+    zeros = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape, s.dtype), shapes)
     return jax.lax.while_loop(lambda c: c[0] < blocks, one_block, (0, zeros))[1]

@@ -438,8 +438,10 @@ def impact(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     v_in = jnp.asarray(v_in, jnp.float64)
-    # static: the creep's integrator only where a film is possible (`machine.may_creep`)
-    options = (rtol, atol, max_steps, backend, False, may_creep(params))
+    # static, as `_impact_jit` takes them after (params, v_in): nothing masked, and the
+    # creep's integrator only where a film is possible (`machine.may_creep`)
+    masked, creep = False, may_creep(params)
+    options = (rtol, atol, max_steps, backend, masked, creep)
     if is_concrete((params, v_in)):  # at top level: a program a later process can load
         out = aot.call_with_params(
             "impact", lambda p, v: _as_dict(_impact_jit(p, v, *options)), params, v_in,
