@@ -179,7 +179,7 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps,
         caught_in_film | masked,
         **opts,
     )
-    caught_on_plate = in_contact & contact.fired[1]
+    caught_on_plate = in_contact & (contact.fired[1] | contact.fired[2])  # turned or at rest
     xi_end = jnp.maximum(-contact.s, 0.0)
     stored = forces.hertz_energy(xi_end, coef.k)
 

@@ -44,6 +44,7 @@ from .phases import (
     Coefficients,
     QuarticClock,
     Scales,
+    at_rest,
     clamp_release,
     creeps,
     run_phase,
@@ -75,6 +76,7 @@ class _Switches(eqx.Module):
     up: Bool[Array, ""]  # the first event fires upwards
     speed_sign: Scalar  # second event: speed_sign v - floor_weight v_floor = 0
     floor_weight: Scalar
+    at_rest: Bool[Array, ""]  # third event: `phases.at_rest` (contact), else none
     scales: Scales
 
 
@@ -97,6 +99,7 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
         up=(phase != IN_APPROACH) & ~(in_contact & clamp),
         speed_sign=jnp.where(phase == IN_APPROACH, -1.0, 1.0) + zero,
         floor_weight=jnp.where(in_gap, 1.0, 0.0) + zero,
+        at_rest=in_contact,
         scales=Scales.of(L, V, coef.ms),
     )
 
@@ -142,7 +145,8 @@ def _conditions(y, args, v_floor):
     sw, coef = args
     s, v = y[0] * sw.scales.L, y[1] * sw.scales.V
     first = jnp.where(sw.clamp_event, clamp_release(s, v, coef, v_floor), s - sw.s_offset)
-    return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor])
+    rest = jnp.where(sw.at_rest, at_rest(s, v, coef, v_floor), 1.0)
+    return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
 
 
 class _Stepper(eqx.Module):
@@ -153,11 +157,11 @@ class _Stepper(eqx.Module):
     k: Float[Array, " 7"]  # field at y (first-same-as-last)
     t: Scalar  # the clock variable since the phase began
     h: Scalar
-    g: Float[Array, " 2"]  # the event conditions at y
-    g_end: Float[Array, " 2"]  # ... and at the end of the last trial step
+    g: Float[Array, " 3"]  # the event conditions at y
+    g_end: Float[Array, " 3"]  # ... and at the end of the last trial step
     rejected: Bool[Array, ""]
     located: Bool[Array, ""]  # the last step crossed an event: locate it, end the phase
-    index: Array  # which event fires (0 or 1)
+    index: Array  # which event fires (0: the phase's end; 1, 2: captures)
     steps: Array  # steps in this phase
     steps_total: Array
     result: RESULTS
@@ -240,7 +244,7 @@ def _end_phase(state: _State, y, t, scales: Scales, problem: _Problem) -> _State
     s, v = y[0] * state.L, y[1] * state.V
     clock_time = jnp.where(phase == IN_CONTACT, _QUARTIC.time(t, None), y[6])
     duration = clock_time * state.L / state.V
-    capture = state.stepper.index == 1  # every phase's second event is a capture
+    capture = state.stepper.index >= 1  # every phase's later events are captures
     ended_contact = (phase == IN_CONTACT) & ~capture
     xi_end = jnp.maximum(-s, 0.0)
     stored = forces.hertz_energy(xi_end, coef.k)
@@ -290,7 +294,7 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
     y1, err, k1 = rk_step(_field, st.y, h, st.k, args)
     accept, h_next = control_step(st.y, y1, err, h, st.rejected, problem.rtol, problem.atol)
     g1 = _conditions(y1, args, problem.v_floor)
-    directions = (args[0].up, False)
+    directions = (args[0].up, False, False)
     crossings = [crossed(st.g[i], g1[i], d) & accept for i, d in enumerate(directions)]
     fired, any_hit = first_true(crossings)
     move = accept & ~any_hit
@@ -324,14 +328,14 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     """For the members whose last step crossed an event: the event located in that step
     (as `integrator.integrate_to_event` does), the phase booked, the next one started."""
     st = state.stepper
-    directions = (args[0].up, False)
+    directions = (args[0].up, False, False)
     hit = st.located
 
     def values(y):
         return _conditions(y, args, problem.v_floor)
 
     h = jax.lax.stop_gradient(st.h)
-    fired = jnp.arange(2) == st.index
+    fired = jnp.arange(3) == st.index
     # the conditions read the gap and the speed only: the interpolant keeps those two
     firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
     on_event = st.h == 0  # `_creep_through_film` ended it on its event (no step has h = 0)
@@ -514,8 +518,8 @@ def run_machine(
         k=jnp.zeros(7),
         t=zero,
         h=zero,
-        g=jnp.zeros(2),
-        g_end=jnp.zeros(2),
+        g=jnp.zeros(3),
+        g_end=jnp.zeros(3),
         rejected=jnp.zeros((), bool),
         located=jnp.zeros((), bool),
         index=jnp.zeros((), jnp.int32),

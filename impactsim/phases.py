@@ -439,6 +439,35 @@ def downward_speed_above_floor(s, v, c, floor):
     return -v - floor
 
 
+REST_FLOOR = 1e-6  # `at_rest`: its speed floor over the speed the pull gives
+
+
+def at_rest(s, v, c, floor):
+    """Caught at rest in the overlap: moving inwards slower than the floor, with an
+    acceleration below the floor times the contact's natural frequency at its resting
+    overlap (so within the floor of rest in speed and in force).
+
+    Why: an overdamped contact (alpha > 2 sqrt(3/2), eps below about 0.12) that the bridge's
+    pull or the weight holds settles into its resting overlap without the speed changing
+    sign, so `speed` alone never fires. The force term keeps it from firing at the turn of
+    a rebound (there the grain is slow, but the force is large); where it fires, the grain
+    sits within (floor / omega) of its resting overlap. Never fires without a pull.
+    """
+    pull = c.F0 + c.weight
+    held = pull > 0
+    xi = jnp.maximum(-s, 0.0)
+    force = forces.hertz_force(xi, c.k) + forces.contact_damping_force(xi, -v, c.c_damp) - pull
+    # at rest k xi^(3/2) = pull: xi_rest = (pull / k)^(2/3), stiffness 3/2 k xi_rest^(1/2)
+    xi_rest = (jnp.where(held, pull, 1.0) / c.k) ** (2.0 / 3.0)
+    omega = jnp.sqrt(1.5 * c.k * jnp.sqrt(xi_rest) / c.ms)
+    # The floor of `floor` and of REST_FLOOR times the speed the pull gives: a strong pull
+    # speeds a slow grain up far beyond v_in, and the settling is only resolved to the
+    # tolerance of that speed (a floor of 1e-6 v_in can lie below it).
+    rest_floor = jnp.maximum(floor, REST_FLOOR * jnp.sqrt(pull * xi_rest / c.ms))
+    slow = jnp.maximum(-v - rest_floor, jnp.abs(force) / (c.ms * omega) - rest_floor)
+    return jnp.where(held, slow, 1.0)
+
+
 def clamp_release(s, v, c, floor):
     # (F_el + F_d) / xi^(1/4) = k xi^(5/4) - c v, continued smoothly to xi < 0
     xi = -s
@@ -465,15 +494,15 @@ APPROACH_CREEP = Phase(
 CONTACT_CLAMPED = Phase(
     "contact",
     contact_law,
-    (clamp_release, speed),  # force reaches zero; pulled back before letting go
-    (False, False),
+    (clamp_release, speed, at_rest),  # force reaches zero; pulled back before letting go
+    (False, False, False),
     clock=QuarticClock(),
 )
 CONTACT_UNCLAMPED = Phase(
     "contact",
     contact_law,
-    (gap, speed),  # overlap closes; pulled back before letting go
-    (True, False),
+    (gap, speed, at_rest),  # overlap closes; pulled back before letting go
+    (True, False, False),
     clock=QuarticClock(),
 )
 COAST = Phase(

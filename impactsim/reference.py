@@ -116,7 +116,7 @@ def _run(phase, c, s0, v0, L, V, events, rtol, atol, method="DOP853"):
     # first event then happened earlier, where the (monotone) rise crossed it.
     first, up = wrapped[0], events[0][1]
     g0, g_event = first(0.0, sol.y[:, 0]), first(t_event, y)
-    if i == 1 and ((g0 <= 0 < g_event) if up else (g0 > 0 >= g_event)):
+    if i >= 1 and ((g0 <= 0 < g_event) if up else (g0 > 0 >= g_event)):
         from scipy.optimize import brentq
 
         sol = solve(dense_output=True)  # the same steps, now with their interpolants
@@ -149,7 +149,7 @@ def impact_reference(
         tally["t"] += dt
         tally["t_contact"] += dt if in_contact else 0.0
         tally["nfev"] += n
-        return s, v, i == 1  # the second event of every phase is a capture
+        return s, v, i >= 1  # every phase's later events are captures
 
     losses = tally["losses"]
     stuck = False
@@ -161,14 +161,25 @@ def impact_reference(
     if not stuck:
         V = abs(v)
         X = (c["ms"] * V**2 / c["k"]) ** 0.4
+        pull = c["F0"] + c["weight"]
+        xi_rest = (pull / c["k"]) ** (2 / 3)
+        omega = math.sqrt(1.5 * c["k"] * math.sqrt(xi_rest) / c["ms"])
+        rest_floor = max(floor, 1e-6 * math.sqrt(pull * xi_rest / c["ms"]))
+
+        def at_rest(s, v):  # moving in slower than the floor, the force below ms omega floor
+            xi = max(-s, 0.0)
+            force = c["k"] * xi**1.5 + c["c_damp"] * xi**0.25 * -v - pull
+            slow = max(-v - rest_floor, abs(force) / (c["ms"] * omega) - rest_floor)
+            return slow if pull > 0 else 1.0
+
         if params.clamp:
 
             def release(s, v):
                 return c["k"] * (-s) * abs(s) ** 0.25 - c["c_damp"] * v
 
-            ends = [(release, False), (lambda s, v: v, False)]
+            ends = [(release, False), (lambda s, v: v, False), (at_rest, False)]
         else:
-            ends = [(lambda s, v: s, True), (lambda s, v: v, False)]
+            ends = [(lambda s, v: s, True), (lambda s, v: v, False), (at_rest, False)]
         s, v, stuck = run("contact", 0.0, v, X, V, ends, in_contact=True)
         xi = max(-s, 0.0)
         stored = 0.4 * c["k"] * xi**2.5

@@ -71,3 +71,36 @@ def test_paper_impact_numbers():
     assert float(r.loss_visc) * 1e9 == pytest.approx(58, abs=0.5)
     assert float(r.loss_cap) == pytest.approx(float(cf.capillary_loss(im.Params())), rel=1e-6)
     assert 5e-6 < float(r.t_contact) < 1.2e-5  # ~8 us contact
+
+
+@pytest.mark.parametrize("eps, v_in", [(0.086, 1e-6), (0.05, 1e-4)])
+def test_overdamped_contact_is_caught_at_rest_where_the_pull_holds_it(eps, v_in):
+    """A 12 um grain whose bridge pulls 2e5 times its weight, touching slowly, with
+    eps < 0.12 (alpha > 2 sqrt(3/2): overdamped about its resting overlap): the pull draws
+    it into the overlap where k xi^(3/2) = F0, and it settles there along the slow mode
+    without its speed ever changing sign. It is caught at rest, where its speed falls to
+    the floor (1e-6 of the speed the pull gives), short of rest by floor / lambda,
+    lambda = omega (zeta - sqrt(zeta^2 - 1)) the slow rate of the linearised contact."""
+    from impactsim.reference import impact_reference
+
+    p = im.Params(
+        R=12e-6, rho=2164.0, E_star=1.2e9, eps=eps, gamma=0.36, theta=0.94, Vt=3.2e-4,
+        delta=12e-9, g=0.0, eta_air=0.0,
+    )  # fmt: skip
+    hit = im.impact(p, v_in)
+    F0, k, ms = float(p.F0), float(p.k), float(p.ms)
+    xi_rest = (F0 / k) ** (2 / 3)
+    omega = np.sqrt(1.5 * k * np.sqrt(xi_rest) / ms)
+    zeta = float(p.alpha) / (2 * np.sqrt(1.5))
+    assert zeta > 1
+    slow_rate = omega * (zeta - np.sqrt(zeta**2 - 1))
+    floor = max(1e-6 * v_in, 1e-6 * np.sqrt(F0 * xi_rest / ms))
+    short = floor / slow_rate
+    assert bool(hit.stuck) and int(hit.num_steps) < 500
+    assert -float(hit.s_end) == pytest.approx(xi_rest - short, abs=1e-5 * short)
+    # the ledger, over its largest term (the pull's work, 1e11 E_in)
+    residual = float(hit.E_in - hit.E_out - hit.loss_total)
+    assert abs(residual) < 1e-9 * abs(float(hit.loss_cap))
+    ref = impact_reference(p, v_in)
+    for key in ("E_out", "loss_dry", "loss_cap", "t_end"):
+        assert float(getattr(hit, key)) == pytest.approx(ref[key], rel=1e-6), key

@@ -55,6 +55,8 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
             value = condition(y[0] * L, y[1] * V, coef, v_floor)
             assert float(conditions[i]) == pytest.approx(float(value), rel=1e-14, abs=1e-20)
             assert bool(switches.up if i == 0 else False) == up
+        for i in range(len(phase.conditions), 3):  # a phase without a third event
+            assert float(conditions[i]) > 0
 
 
 def _draw(rng):
