@@ -67,6 +67,9 @@ _ORDER = 8
 _SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
 _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
+# A Newton correction above this (a fraction of the step) is followed by a second Newton
+# step from a real step (the first's linear move errs by ~ correction^2)
+_NEWTON_AGAIN = 1e-6
 
 
 def _combine(coefficients, ks):
@@ -316,11 +319,39 @@ def event_in_step(
     ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
     interpolant = Interpolant(y, h, ks, components)
     theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, active)
-    y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
-    y_event, correction = newton_to_event(
-        lambda z: values(z)[index], y_theta, h * k_theta, theta, active
+
+    def newton_from_step(theta):
+        y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
+        y_event, correction = newton_to_event(
+            lambda z: values(z)[index], y_theta, h * k_theta, theta, active
+        )
+        return theta + correction, y_event, correction
+
+    fraction, y_event, correction = newton_from_step(theta)
+    # The interpolant is only ~h^6 accurate, and far less where the step runs on past the
+    # event into a kink of the field (a grain caught by the bridge, falling back through
+    # s = 0 within its last step: the root 1 % off, the ledger open by 3e-5). Where the
+    # correction is large, Newton once more from a real step to the corrected point; the
+    # loop runs at most once, and under `vmap` only if some member needs it.
+    far = active & (jnp.abs(correction) > _NEWTON_AGAIN)
+    again = if_any(
+        far,
+        lambda carry: newton_from_step(jax.lax.stop_gradient(carry[0])),
+        (fraction, y_event, correction),
     )
-    return theta + correction, index, y_event
+    return again[0], index, again[1]
+
+
+def if_any(active, fn, operand):
+    """fn(operand) where `active`, else operand, as a loop of at most one iteration: under
+    `vmap` it runs only if some member is active (a `cond` would run for all of them)."""
+
+    def body(carry):
+        return jnp.ones((), bool), fn(carry[1])
+
+    return jax.lax.while_loop(
+        lambda carry: active & ~carry[0], body, (jnp.zeros((), bool), operand)
+    )[1]
 
 
 def control_step(y, y1, err, h, rejected, rtol, atol):

@@ -32,7 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .integrator import finish_at_event, locate_in_step, newton_to_event, step_to_event
+from .integrator import (
+    finish_at_event,
+    if_any,
+    locate_in_step,
+    newton_to_event,
+    step_to_event,
+)
 from .results import RESULTS
 
 SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
@@ -95,18 +101,6 @@ def extrapolated_step(rhs, y, h, k0, args, implicit=(0, 1)):
     return y1, y1 - previous, rhs(y1, args)
 
 
-def _if_any(active, fn, operand):
-    """fn(operand) where `active`, else operand, as a loop of at most one iteration: under
-    `vmap` it runs only if some member is active (a `cond` would run for all of them)."""
-
-    def body(carry):
-        return jnp.ones((), bool), fn(carry[1])
-
-    return jax.lax.while_loop(
-        lambda carry: active & ~carry[0], body, (jnp.zeros((), bool), operand)
-    )[1]
-
-
 def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
     """The event inside the step of size h from y that crossed it, on the step map itself.
 
@@ -115,7 +109,7 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
     stiff (relaxing at a rate ~ 1 / step), and put the capture hundreds of step sizes
     off; the extrapolation has no dense output of its own. So `integrator.locate_in_step`
     runs on theta -> step(y, theta h) (each evaluation a step, ~40 field evaluations), and
-    only if some member has an event (`_if_any`). Last, `integrator.newton_to_event` from
+    only if some member has an event (`integrator.if_any`). Last, `integrator.newton_to_event` from
     the step map's state at the root, with the map's exact theta-derivative, carries the
     implicit-function-theorem tangent (both from one JVP of the step in theta).
 
@@ -140,7 +134,7 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
         return theta + correction, index, y_event
 
     start = (jnp.zeros_like(h), jnp.argmax(fired), y)
-    return _if_any(active, locate, start)
+    return if_any(active, locate, start)
 
 
 def integrate_to_event_stiff(

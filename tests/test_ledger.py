@@ -92,3 +92,24 @@ def test_stiff_creep_is_cheap_and_fails_loudly_past_its_budget():
     assert abs(float(r.ledger_residual)) < 1e-9
     with pytest.raises(Exception, match="did not end on an event within max_steps"):
         im.impact(params, v_in, max_steps=10)
+
+
+def test_a_grain_caught_by_the_bridge_within_its_first_step_closes_the_ledger():
+    """A 38 um grain that climbs only 10 nm of its 4.8 um bridge before the pull turns it
+    (roughness 23 um, so the gap clock runs almost as time): the withdrawal's first step,
+    accepted, runs on past the capture and back through s = 0, a kink of the field, where
+    the step's interpolant is 1 % off. The event's state must still be the solution's: the
+    ledger closes and the scipy reference agrees (both were off by 3e-5 of E_in)."""
+    from impactsim.reference import impact_reference
+
+    fields = dict(
+        R=3.82e-05, rho=1.44e4, E_star=6.83e10, eps=0.677, gamma=0.332, theta=0.704,
+        Vt=7.71e-4, eta=1.76e-4, delta=2.3e-5, h_film=1.56e-6,
+    )  # fmt: skip
+    params, v_in = im.Params(**fields), 0.0489
+    hit = im.impact(params, v_in)
+    ref = impact_reference(params, v_in)
+    assert bool(hit.stuck) and ref["stuck"]
+    assert abs(float(hit.ledger_residual)) < 1e-9
+    for key in ("E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air"):
+        assert float(getattr(hit, key)) == pytest.approx(ref[key], abs=1e-8 * ref["E_in"]), key
