@@ -443,9 +443,10 @@ REST_FLOOR = 1e-6  # `at_rest`: its speed floor over the speed the pull gives
 
 
 def at_rest(s, v, c, floor):
-    """Caught at rest in the overlap: moving inwards slower than the floor, with an
-    acceleration below the floor times the contact's natural frequency at its resting
-    overlap (so within the floor of rest in speed and in force).
+    """Caught at rest in the overlap: slower than the floor, with an acceleration below
+    the floor times the contact's natural frequency at its resting overlap (so within the
+    floor of rest in speed and in force; either alone is not: the force passes zero at
+    full speed where the clamp lets go, the speed at the turn of a rebound).
 
     Why: an overdamped contact (alpha > 2 sqrt(3/2), eps below about 0.12) that the bridge's
     pull or the weight holds settles into its resting overlap without the speed changing
@@ -464,7 +465,7 @@ def at_rest(s, v, c, floor):
     # speeds a slow grain up far beyond v_in, and the settling is only resolved to the
     # tolerance of that speed (a floor of 1e-6 v_in can lie below it).
     rest_floor = jnp.maximum(floor, REST_FLOOR * jnp.sqrt(pull * xi_rest / c.ms))
-    slow = jnp.maximum(-v - rest_floor, jnp.abs(force) / (c.ms * omega) - rest_floor)
+    slow = jnp.maximum(jnp.abs(v), jnp.abs(force) / (c.ms * omega)) - rest_floor
     return jnp.where(held, slow, 1.0)
 
 

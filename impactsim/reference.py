@@ -136,15 +136,19 @@ def impact_reference(
     """One impact by scipy `solve_ivp`; returns a dict like `ImpactResult`.
 
     `alpha`: the damping constant, if already known (else `params.alpha`). `method`: the
-    solver of every phase, DOP853 (explicit, the fastest where the problem is not stiff)
-    or a stiff one (Radau, BDF) for a grain creeping through a viscous film.
+    solver of the approach through the film, DOP853 (explicit, the fastest where the
+    problem is not stiff) or a stiff one (Radau, BDF) for a grain creeping through a
+    viscous film. The other phases are never stiff and always take DOP853: Radau's dense
+    output (a cubic) misplaced the contact's events where the dashpot's xi^(1/4) is not
+    smooth (t_contact 35 % off in a random draw).
     """
     c = _constants(params, alpha)
     floor = V_FLOOR * v_in
     tally = {"losses": np.zeros(4), "t": 0.0, "t_contact": 0.0, "nfev": 0}
 
     def run(phase, s0, v0, L, V, ends, in_contact=False):
-        s, v, lo, dt, i, n = _run(phase, c, s0, v0, L, V, ends, rtol, atol, method)
+        solver = method if phase == "approach" else "DOP853"
+        s, v, lo, dt, i, n = _run(phase, c, s0, v0, L, V, ends, rtol, atol, solver)
         tally["losses"] += lo
         tally["t"] += dt
         tally["t_contact"] += dt if in_contact else 0.0
@@ -166,10 +170,10 @@ def impact_reference(
         omega = math.sqrt(1.5 * c["k"] * math.sqrt(xi_rest) / c["ms"])
         rest_floor = max(floor, 1e-6 * math.sqrt(pull * xi_rest / c["ms"]))
 
-        def at_rest(s, v):  # moving in slower than the floor, the force below ms omega floor
+        def at_rest(s, v):  # slower than the floor, the force below ms omega floor
             xi = max(-s, 0.0)
             force = c["k"] * xi**1.5 + c["c_damp"] * xi**0.25 * -v - pull
-            slow = max(-v - rest_floor, abs(force) / (c["ms"] * omega) - rest_floor)
+            slow = max(abs(v), abs(force) / (c["ms"] * omega)) - rest_floor
             return slow if pull > 0 else 1.0
 
         if params.clamp:

@@ -104,3 +104,17 @@ def test_overdamped_contact_is_caught_at_rest_where_the_pull_holds_it(eps, v_in)
     ref = impact_reference(p, v_in)
     for key in ("E_out", "loss_dry", "loss_cap", "t_end"):
         assert float(getattr(hit, key)) == pytest.approx(ref[key], rel=1e-6), key
+
+
+@pytest.mark.parametrize("v_in", [0.5, 17.0])
+def test_a_dry_grain_is_not_caught_where_the_clamp_lets_go(v_in):
+    """A small dry grain under gravity: its weight is a pull, so the contact can catch it
+    at rest, but where the clamp lets go the force passes zero at full speed, and that is
+    no rest (a 23 um grain at 17 m/s was caught there, for a moment, by a condition on
+    the force and the inward speed). The restitution is eps, up to gravity's impulse over
+    the contact (g t_contact, < 1e-5 of v_in)."""
+    dry = im.Params(R=23e-6, rho=9800.0, E_star=1.3e11, eps=0.614, Vt=0.0, eta_air=0.0)
+    hit = im.impact(dry, v_in)
+    assert not bool(hit.stuck)
+    gravity = 2 * float(dry.g * hit.t_contact) / v_in
+    assert abs(float(hit.eps_eff) - 0.614) < gravity
