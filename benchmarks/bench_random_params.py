@@ -10,15 +10,19 @@ The ranges (log-uniform unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_s
 1e7-4e11 Pa, eps 0.05-1, gamma 0.005-0.5 N/m, theta 0-1.5 rad (uniform), Vt 0 (a fifth) or
 1e-4-2, eta 1e-4-1 Pa s, delta 1 nm-100 um, h_film 0 (half) or 0.1-100 um, v_in 1 mm/s-20 m/s.
 
-    python benchmarks/bench_random_params.py [--n 10000] [--seed 0] [--reference 200]
-        [--stiff-cost] [--gradients 500] [--geometry sphere-plate|sphere-sphere]
-        [--stokes [PNG]]
+    python benchmarks/bench_random_params.py [--n 10000] [--seed 0]
+        [--reference 200 [--reference-limit 600]] [--stiff-cost] [--gradients 500]
+        [--geometry sphere-plate|sphere-sphere] [--stokes [PNG]]
 
-`--reference K`: K of the film cases against scipy's Radau (a stiff method) at the same
-tolerance. `--stiff-cost`: a batch of 10^4 impacts without a film, timed beside the same
-batch with 1 % of it replaced by creeping grains (medians of 3). `--gradients K`: forward
-derivatives of every output by (eta, delta, h_film, v_in) for K sets, all finite?
-`--stokes [PNG]`: eps_wet against the Stokes number 0.1-10^4 through a film in one batch
+`--reference K`: K of the film cases against scipy's Radau (a stiff method, for the approach
+through the film; DOP853 for the other phases) at rtol = atol = 1e-12, a hundred times
+tighter than the model's (at the same tolerance the reference's capture times were the less
+exact: 1.8e-5 off, against 1e-8 for the model's), one process per core, each case printed
+as it ends (`--reference-limit`: seconds a case may take). `--stiff-cost`: a batch of 10^4
+impacts without a film, timed beside the same batch with 1 % of it replaced by creeping
+grains (medians of 3). `--gradients K`: forward derivatives of every output by (eta,
+delta, h_film, v_in) for K sets, all finite? `--stokes [PNG]`: eps_wet against the Stokes
+number 0.1-10^4 through a film in one batch
 (and its plot).
 """
 
@@ -113,49 +117,105 @@ def report(fields: dict, out: dict, elapsed: float, seed: int) -> None:
             f"  ledger residual over {label}: max {led.max():.1e}, "
             f"> 1e-8: {(led > 1e-8).sum()}, > 1e-9: {(led > 1e-9).sum()}"
         )
+    over_E_in = ok & (out["ledger_E_in"] > 1e-8)
+    if over_E_in.any():
+        ratio = out["ledger_E_in"][over_E_in] / out["ledger_largest"][over_E_in]
+        print(
+            f"  where it is open past 1e-8 of E_in, the largest term is {ratio.min():.1e} to "
+            f"{ratio.max():.1e} E_in"
+        )
+    open_sets = np.where(ok & (out["ledger_largest"] > 1e-8))[0]
+    print(f"  sets whose ledger is open past 1e-8 of its largest term: {open_sets[:20].tolist()}")
+    failed = np.where(~ok)[0]
+    print(f"  sets that failed: {failed[:20].tolist()}")
     steps = out["num_steps"]
     for name, m in (("no film", ~film), ("film, explicit", film & ~creeps), ("creeping", creeps)):
         if m.any():
             print(f"  steps, {name}: mean {steps[m].mean():.0f}, max {steps[m].max():.0f}")
 
 
-def compare_with_radau(fields, speeds, out, k: int) -> None:
-    """The first k film cases against scipy's Radau (BDF where Radau fails: the reference
-    finds no event); cases where both fail are counted, not compared."""
+def _reference_case(case):
+    """One film case through scipy (in a worker process): Radau, BDF where Radau finds no
+    event; None where both fail or the case takes longer than its time limit."""
+    import signal
+
     import impactsim as im
     from impactsim.reference import impact_reference
 
-    film = np.where(fields["h_film"] > 0)[0][:k]
-    worst = {key: 0.0 for key in OUTPUTS}
-    over, failed, fallback = [], [], 0
+    i, values, v_in, limit = case
+
+    def out_of_time(signum, frame):
+        raise TimeoutError
+
+    signal.signal(signal.SIGALRM, out_of_time)
     start = time.perf_counter()
-    for i in film:
-        params = im.Params(**{f: float(fields[f][i]) for f in FIELDS})
-        ref = None
+    params = im.Params(**values)
+    ref, method = None, None
+    signal.alarm(limit)
+    try:
         for method in ("Radau", "BDF"):
             try:
-                ref = impact_reference(params, float(speeds[i]), method=method)
+                ref = impact_reference(params, v_in, rtol=1e-12, atol=1e-12, method=method)
                 break
             except RuntimeError:
-                fallback += method == "Radau"
-        if ref is None:
-            failed.append(int(i))
-            continue
-        case = 0.0
-        for key in OUTPUTS:
-            scale = {"t_end": abs(ref["t_end"]), "v_out": float(speeds[i])}.get(key, ref["E_in"])
-            difference = abs(float(out[key][i]) - ref[key]) / scale
-            worst[key] = max(worst[key], difference)
-            case = max(case, difference)
-        if case > 1e-6:
-            over.append(int(i))
+                continue
+    except TimeoutError:
+        method = "timeout"
+    finally:
+        signal.alarm(0)
+    return i, ref, method, time.perf_counter() - start
+
+
+def compare_with_radau(fields, speeds, out, k: int, limit: int = 600) -> None:
+    """The first k film cases against scipy's Radau (BDF where Radau fails: the reference
+    finds no event), in as many processes as there are cores, printing each case as it
+    ends; cases where both fail or that run past `limit` seconds are counted, not compared."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    film = np.where(fields["h_film"] > 0)[0][:k]
+    cases = [
+        (int(i), {f: float(fields[f][i]) for f in FIELDS}, float(speeds[i]), limit) for i in film
+    ]
+    worst = {key: 0.0 for key in OUTPUTS}
+    over, failed, timed_out, fallback = [], [], [], 0
+    start = time.perf_counter()
+    # spawned, not forked: the parent has started JAX's threads
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=os.cpu_count(), mp_context=context) as pool:
+        futures = [pool.submit(_reference_case, case) for case in cases]
+        for done, future in enumerate(as_completed(futures), 1):
+            i, ref, method, seconds = future.result()
+            if ref is None:
+                (timed_out if method == "timeout" else failed).append(i)
+                print(f"  [{done}/{len(cases)}] set {i}: no reference ({method}), {seconds:.0f} s")
+                continue
+            fallback += method == "BDF"
+            case = 0.0
+            for key in OUTPUTS:
+                scale = {"t_end": abs(ref["t_end"]), "v_out": speeds[i]}.get(key, ref["E_in"])
+                difference = abs(float(out[key][i]) - ref[key]) / scale
+                worst[key] = max(worst[key], difference)
+                case = max(case, difference)
+            if case > 1e-6:
+                over.append(i)
+            kind = "creeps" if out["creeps"][i] else "explicit"
+            print(
+                f"  [{done}/{len(cases)}] set {i} ({kind}, {method}): largest difference "
+                f"{case:.1e}, {seconds:.0f} s",
+                flush=True,
+            )
     print(
-        f"{len(film)} film cases against scipy Radau (rtol = atol = 1e-10; BDF for {fallback} "
+        f"{len(film)} film cases against scipy Radau (rtol = atol = 1e-12; BDF for {fallback} "
         f"where Radau found no event), {time.perf_counter() - start:.0f} s; the largest "
         "difference, over E_in (energies), v_in (v_out) and t_end:"
     )
     print("  " + ", ".join(f"{key} {value:.1e}" for key, value in worst.items()))
-    print(f"  cases over 1e-6: {len(over)} {over[:10]}; both references failed: {failed[:10]}")
+    print(
+        f"  cases over 1e-6: {len(over)} {over[:10]}; both references failed: {failed[:10]}; "
+        f"past {limit} s: {timed_out[:10]}"
+    )
 
 
 def stiff_cost(rounds: int = 3) -> None:
@@ -291,6 +351,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reference", type=int, default=0, metavar="K")
+    parser.add_argument("--reference-limit", type=int, default=600, metavar="SECONDS")
     parser.add_argument("--stiff-cost", action="store_true")
     parser.add_argument("--gradients", type=int, default=0, metavar="K")
     parser.add_argument("--stokes", nargs="?", const="", default=None, metavar="PNG")
@@ -304,7 +365,7 @@ def main() -> None:
     print(args.geometry, end=": ")
     report(fields, out, time.perf_counter() - start, args.seed)
     if args.reference:
-        compare_with_radau(fields, speeds, out, args.reference)
+        compare_with_radau(fields, speeds, out, args.reference, args.reference_limit)
     if args.gradients:
         gradients(fields, speeds, args.gradients)
     if args.stiff_cost:

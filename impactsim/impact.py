@@ -26,6 +26,7 @@ from .phases import (
     COAST,
     CONTACT_CLAMPED,
     CONTACT_UNCLAMPED,
+    REST_FLOOR,
     WITHDRAWAL,
     Coefficients,
     PhaseEnd,
@@ -175,7 +176,7 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps,
         coef,
         overlap_unit,
         speed_touch,
-        v_floor,
+        REST_FLOOR * speed_touch,  # the contact's only floor is `phases.at_rest`'s
         caught_in_film | masked,
         **opts,
     )

@@ -40,6 +40,7 @@ from .phases import (
     APPROACH_CREEP,
     COAST,
     CONTACT_CLAMPED,
+    REST_FLOOR,
     WITHDRAWAL,
     Coefficients,
     QuarticClock,
@@ -145,7 +146,8 @@ def _conditions(y, args, v_floor):
     sw, coef = args
     s, v = y[0] * sw.scales.L, y[1] * sw.scales.V
     first = jnp.where(sw.clamp_event, clamp_release(s, v, coef, v_floor), s - sw.s_offset)
-    rest = jnp.where(sw.at_rest, at_rest(s, v, coef, v_floor), 1.0)
+    # in contact the speed unit is the touch speed: `at_rest`'s floor is REST_FLOOR of it
+    rest = jnp.where(sw.at_rest, at_rest(s, v, coef, REST_FLOOR * sw.scales.V), 1.0)
     return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
 
 

@@ -439,7 +439,13 @@ def downward_speed_above_floor(s, v, c, floor):
     return -v - floor
 
 
-REST_FLOOR = 1e-6  # `at_rest`: its speed floor over the speed the pull gives
+# `at_rest`: its speed floor over the contact's speed (the touch speed, or the speed the pull
+# gives, whichever is larger). The settling is exponential, so its end is as exact in time
+# as the speed there is in relative terms, and the solver resolves that speed to rtol of
+# the contact's largest: at 1e-6 the capture time was good to only 1e-4 of the settling
+# time (t_end 1e-4 off scipy's in a random draw), at 1e-4 to 1e-6. What the grain has
+# left at capture, ~1e-8 of the contact's kinetic energy, stays in E_out.
+REST_FLOOR = 1e-4
 
 
 def at_rest(s, v, c, floor):
@@ -447,6 +453,11 @@ def at_rest(s, v, c, floor):
     the floor times the contact's natural frequency at its resting overlap (so within the
     floor of rest in speed and in force; either alone is not: the force passes zero at
     full speed where the clamp lets go, the speed at the turn of a rebound).
+
+    `floor`: REST_FLOOR times the touch speed (the contact is handed this floor, not the
+    capture speed of the other phases); the floor used is the larger of it and REST_FLOOR
+    times the speed the pull gives (a strong pull speeds a slow grain far beyond its touch
+    speed).
 
     Why: an overdamped contact (alpha > 2 sqrt(3/2), eps below about 0.12) that the bridge's
     pull or the weight holds settles into its resting overlap without the speed changing
@@ -461,9 +472,6 @@ def at_rest(s, v, c, floor):
     # at rest k xi^(3/2) = pull: xi_rest = (pull / k)^(2/3), stiffness 3/2 k xi_rest^(1/2)
     xi_rest = (jnp.where(held, pull, 1.0) / c.k) ** (2.0 / 3.0)
     omega = jnp.sqrt(1.5 * c.k * jnp.sqrt(xi_rest) / c.ms)
-    # The floor of `floor` and of REST_FLOOR times the speed the pull gives: a strong pull
-    # speeds a slow grain up far beyond v_in, and the settling is only resolved to the
-    # tolerance of that speed (a floor of 1e-6 v_in can lie below it).
     rest_floor = jnp.maximum(floor, REST_FLOOR * jnp.sqrt(pull * xi_rest / c.ms))
     slow = jnp.maximum(jnp.abs(v), jnp.abs(force) / (c.ms * omega)) - rest_floor
     return jnp.where(held, slow, 1.0)

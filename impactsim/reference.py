@@ -168,7 +168,7 @@ def impact_reference(
         pull = c["F0"] + c["weight"]
         xi_rest = (pull / c["k"]) ** (2 / 3)
         omega = math.sqrt(1.5 * c["k"] * math.sqrt(xi_rest) / c["ms"])
-        rest_floor = max(floor, 1e-6 * math.sqrt(pull * xi_rest / c["ms"]))
+        rest_floor = 1e-4 * max(V, math.sqrt(pull * xi_rest / c["ms"]))
 
         def at_rest(s, v):  # slower than the floor, the force below ms omega floor
             xi = max(-s, 0.0)

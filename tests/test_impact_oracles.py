@@ -79,7 +79,7 @@ def test_overdamped_contact_is_caught_at_rest_where_the_pull_holds_it(eps, v_in)
     eps < 0.12 (alpha > 2 sqrt(3/2): overdamped about its resting overlap): the pull draws
     it into the overlap where k xi^(3/2) = F0, and it settles there along the slow mode
     without its speed ever changing sign. It is caught at rest, where its speed falls to
-    the floor (1e-6 of the speed the pull gives), short of rest by floor / lambda,
+    the floor (1e-4 of the speed the pull gives), short of rest by floor / lambda,
     lambda = omega (zeta - sqrt(zeta^2 - 1)) the slow rate of the linearised contact."""
     from impactsim.reference import impact_reference
 
@@ -94,10 +94,11 @@ def test_overdamped_contact_is_caught_at_rest_where_the_pull_holds_it(eps, v_in)
     zeta = float(p.alpha) / (2 * np.sqrt(1.5))
     assert zeta > 1
     slow_rate = omega * (zeta - np.sqrt(zeta**2 - 1))
-    floor = max(1e-6 * v_in, 1e-6 * np.sqrt(F0 * xi_rest / ms))
+    floor = 1e-4 * max(v_in, np.sqrt(F0 * xi_rest / ms))
     short = floor / slow_rate
     assert bool(hit.stuck) and int(hit.num_steps) < 500
-    assert -float(hit.s_end) == pytest.approx(xi_rest - short, abs=1e-5 * short)
+    # the slow mode is linearised: its error is second order in short / xi_rest (~2e-4)
+    assert -float(hit.s_end) == pytest.approx(xi_rest - short, abs=short * short / xi_rest)
     # the ledger, over its largest term (the pull's work, 1e11 E_in)
     residual = float(hit.E_in - hit.E_out - hit.loss_total)
     assert abs(residual) < 1e-9 * abs(float(hit.loss_cap))

@@ -51,8 +51,10 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
             got, expected, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(expected)))
         )
         conditions = machine._conditions(y, (switches, coef), v_floor)
+        # the contact's only floor is `at_rest`'s, REST_FLOOR of its speed unit
+        floor = phases.REST_FLOOR * V if number == 1 else v_floor
         for i, (condition, up) in enumerate(zip(phase.conditions, phase.directions)):
-            value = condition(y[0] * L, y[1] * V, coef, v_floor)
+            value = condition(y[0] * L, y[1] * V, coef, floor)
             assert float(conditions[i]) == pytest.approx(float(value), rel=1e-14, abs=1e-20)
             assert bool(switches.up if i == 0 else False) == up
         for i in range(len(phase.conditions), 3):  # a phase without a third event
