@@ -68,8 +68,9 @@ _SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
 _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 # A Newton correction above this (a fraction of the step) is followed by a second Newton
-# step from a real step (the first's linear move errs by ~ correction^2)
-_NEWTON_AGAIN = 1e-6
+# step from a real step: the first's linear move errs by ~ correction^2 / 2 of the step's
+# change, 5e-11 here, below the default tolerance
+_NEWTON_AGAIN = 1e-5
 
 
 def _combine(coefficients, ks):
@@ -320,26 +321,30 @@ def event_in_step(
     interpolant = Interpolant(y, h, ks, components)
     theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, active)
 
-    def newton_from_step(theta):
+    # Newton from a real step to the located point. The interpolant is only ~h^6 accurate,
+    # and far less where the step runs on past the event into a kink of the field (a grain
+    # caught by the bridge, falling back through s = 0 within its last step: the root 1 %
+    # off, the ledger open by 3e-5), and the linear move of `newton_to_event` errs by about
+    # correction^2 / 2 of the step's change: where the correction exceeds _NEWTON_AGAIN,
+    # Newton once more from a real step to the corrected point. One loop of one or two
+    # rounds, so that the program holds the step once; a second round runs, under `vmap`,
+    # only if some member needs it.
+    def newton_from_step(carry):
+        rnd, theta, _, _ = carry
+        theta = jax.lax.stop_gradient(theta)
         y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
         y_event, correction = newton_to_event(
             lambda z: values(z)[index], y_theta, h * k_theta, theta, active
         )
-        return theta + correction, y_event, correction
+        return rnd + 1, theta + correction, y_event, correction
 
-    fraction, y_event, correction = newton_from_step(theta)
-    # The interpolant is only ~h^6 accurate, and far less where the step runs on past the
-    # event into a kink of the field (a grain caught by the bridge, falling back through
-    # s = 0 within its last step: the root 1 % off, the ledger open by 3e-5). Where the
-    # correction is large, Newton once more from a real step to the corrected point; the
-    # loop runs at most once, and under `vmap` only if some member needs it.
-    far = active & (jnp.abs(correction) > _NEWTON_AGAIN)
-    again = if_any(
-        far,
-        lambda carry: newton_from_step(jax.lax.stop_gradient(carry[0])),
-        (fraction, y_event, correction),
-    )
-    return again[0], index, again[1]
+    def again(carry):
+        rnd, _, _, correction = carry
+        return (rnd == 0) | ((rnd == 1) & active & (jnp.abs(correction) > _NEWTON_AGAIN))
+
+    start = (0, theta, y, jnp.zeros_like(theta))
+    _, fraction, y_event, _ = jax.lax.while_loop(again, newton_from_step, start)
+    return fraction, index, y_event
 
 
 def if_any(active, fn, operand):

@@ -45,10 +45,11 @@ from .phases import (
     Coefficients,
     QuarticClock,
     Scales,
-    at_rest,
     clamp_release,
     creeps,
+    rest_scales,
     run_phase,
+    slowness,
 )
 from .results import RESULTS
 
@@ -77,7 +78,10 @@ class _Switches(eqx.Module):
     up: Bool[Array, ""]  # the first event fires upwards
     speed_sign: Scalar  # second event: speed_sign v - floor_weight v_floor = 0
     floor_weight: Scalar
-    at_rest: Bool[Array, ""]  # third event: `phases.at_rest` (contact), else none
+    at_rest: Bool[Array, ""]  # third event: `phases.at_rest` (contact, with a pull)
+    rest_pull: Scalar  # `phases.rest_scales`, once per round
+    rest_inverse_force: Scalar
+    rest_floor: Scalar
     scales: Scales
 
 
@@ -85,6 +89,8 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
     in_contact = phase == IN_CONTACT
     in_gap = (phase == IN_APPROACH) | (phase == IN_WITHDRAWAL)
     zero = jnp.zeros_like(coef.k)
+    # in contact the speed unit is the touch speed: `at_rest`'s floor is REST_FLOOR of it
+    held, pull, inverse_force, rest_floor = rest_scales(coef, REST_FLOOR * V)
     return _Switches(
         k=jnp.where(in_contact, coef.k, zero),
         c_damp=jnp.where(in_contact, coef.c_damp, zero),
@@ -100,7 +106,10 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
         up=(phase != IN_APPROACH) & ~(in_contact & clamp),
         speed_sign=jnp.where(phase == IN_APPROACH, -1.0, 1.0) + zero,
         floor_weight=jnp.where(in_gap, 1.0, 0.0) + zero,
-        at_rest=in_contact,
+        at_rest=in_contact & held,
+        rest_pull=pull,
+        rest_inverse_force=inverse_force,
+        rest_floor=rest_floor,
         scales=Scales.of(L, V, coef.ms),
     )
 
@@ -146,8 +155,8 @@ def _conditions(y, args, v_floor):
     sw, coef = args
     s, v = y[0] * sw.scales.L, y[1] * sw.scales.V
     first = jnp.where(sw.clamp_event, clamp_release(s, v, coef, v_floor), s - sw.s_offset)
-    # in contact the speed unit is the touch speed: `at_rest`'s floor is REST_FLOOR of it
-    rest = jnp.where(sw.at_rest, at_rest(s, v, coef, REST_FLOOR * sw.scales.V), 1.0)
+    slow = slowness(s, v, coef, sw.rest_pull, sw.rest_inverse_force, sw.rest_floor)
+    rest = jnp.where(sw.at_rest, slow, 1.0)  # `phases.at_rest`
     return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
 
 

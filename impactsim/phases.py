@@ -465,16 +465,27 @@ def at_rest(s, v, c, floor):
     a rebound (there the grain is slow, but the force is large); where it fires, the grain
     sits within (floor / omega) of its resting overlap. Never fires without a pull.
     """
+    held, pull, inverse_force, rest_floor = rest_scales(c, floor)
+    return jnp.where(held, slowness(s, v, c, pull, inverse_force, rest_floor), 1.0)
+
+
+def rest_scales(c: Coefficients, floor):
+    """`at_rest`'s constants in one contact: (held: is there a pull, the pull m g + F0,
+    1 / (ms omega), the floor)."""
     pull = c.F0 + c.weight
     held = pull > 0
-    xi = jnp.maximum(-s, 0.0)
-    force = forces.hertz_force(xi, c.k) + forces.contact_damping_force(xi, -v, c.c_damp) - pull
     # at rest k xi^(3/2) = pull: xi_rest = (pull / k)^(2/3), stiffness 3/2 k xi_rest^(1/2)
     xi_rest = (jnp.where(held, pull, 1.0) / c.k) ** (2.0 / 3.0)
     omega = jnp.sqrt(1.5 * c.k * jnp.sqrt(xi_rest) / c.ms)
     rest_floor = jnp.maximum(floor, REST_FLOOR * jnp.sqrt(pull * xi_rest / c.ms))
-    slow = jnp.maximum(jnp.abs(v), jnp.abs(force) / (c.ms * omega)) - rest_floor
-    return jnp.where(held, slow, 1.0)
+    return held, pull, 1.0 / (c.ms * omega), rest_floor
+
+
+def slowness(s, v, c: Coefficients, pull, inverse_force, rest_floor):
+    """The larger of the speed and the force over ms omega, less the floor (`at_rest`)."""
+    xi = jnp.maximum(-s, 0.0)
+    force = forces.hertz_force(xi, c.k) + forces.contact_damping_force(xi, -v, c.c_damp) - pull
+    return jnp.maximum(jnp.abs(v), jnp.abs(force) * inverse_force) - rest_floor
 
 
 def clamp_release(s, v, c, floor):
