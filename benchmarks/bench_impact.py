@@ -106,7 +106,6 @@ def _scipy_cases(n: int):
 
 
 def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
-    import equinox as eqx
     import jax
     import jax.numpy as jnp
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -158,11 +157,13 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     out["steps_max"] = int(result.num_steps.max())
     out["max_ledger"] = float(jnp.max(jnp.abs(result.ledger_residual)))
     if devices == 1:
-        # forward-mode Jacobian of every output w.r.t. every float field, per impact
+        # forward-mode Jacobian of v_out w.r.t. every float field but h_film, per impact:
+        # the batch has no film, where the film's derivative is one-sided, and a traced
+        # h_film would put the stiff creep (`machine.may_creep`) into the program
         def jac_one(Vt, v):
             p = params.replace(Vt=Vt)
-            dyn, static = eqx.partition(p, eqx.is_array)
-            return jax.jacfwd(lambda d: im.impact(eqx.combine(d, static), v).v_out)(dyn)
+            fields = {k: x for k, x in p.float_fields().items() if k != "h_film"}
+            return jax.jacfwd(lambda f: im.impact(p.replace(**f), v).v_out)(fields)
 
         # ... and w.r.t. the three a fit frees (the other fields' tangents are zero)
         def jac_three(Vt, v):
@@ -183,7 +184,7 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
         t_fwd = _time(lambda: jax.block_until_ready(fwd(Vt[:m], v_in[:m])), 2)
         out["jacfwd_over_forward"] = t_jac / t_fwd
         out["jacfwd3_over_forward"] = t_jac3 / t_fwd
-        out["jacfwd_inputs"] = len(im.Params().float_fields())
+        out["jacfwd_inputs"] = len(im.Params().float_fields()) - 1
     return out
 
 
@@ -247,8 +248,8 @@ def main(argv=None):
     )
     print(f"jit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
     print(
-        f"jacfwd of v_out w.r.t. all {one['jacfwd_inputs']} float fields, over the forward "
-        f"pass: {one['jacfwd_over_forward']:.1f}x; w.r.t. eps, Vt, delta: "
+        f"jacfwd of v_out w.r.t. {one['jacfwd_inputs']} float fields (all but h_film), over "
+        f"the forward pass: {one['jacfwd_over_forward']:.1f}x; w.r.t. eps, Vt, delta: "
         f"{one['jacfwd3_over_forward']:.1f}x"
     )
     print(f"captured in the batch: {one['stuck']}; max |ledger residual|: {one['max_ledger']:.1e}")

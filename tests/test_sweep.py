@@ -195,8 +195,12 @@ def test_four_forced_devices_equal_one(reference):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     four = json.loads(proc.stdout.strip().splitlines()[-1])
+    # to rounding, not bitwise: XLA may vectorise a quarter of the batch differently
+    # (one element of 640 once differed by one ulp)
     for name in reference.data_vars:
-        np.testing.assert_array_equal(np.asarray(four[name]), reference[name].values.astype(float))
+        expected = reference[name].values.astype(float)
+        got = np.asarray(four[name])
+        np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0, err_msg=name)
 
 
 DASK_GRID = {"Vt": np.linspace(0.0, 0.5, 12), "v_in": np.linspace(0.03, 1.5, 128)}
