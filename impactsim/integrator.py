@@ -68,8 +68,7 @@ _SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
 _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 # A Newton correction above this (a fraction of the step) is followed by a second Newton
-# step from a real step: the first's linear move errs by ~ correction^2 / 2 of the step's
-# change, 5e-11 here, below the default tolerance
+# step from a real step
 _NEWTON_AGAIN = 1e-5
 
 
@@ -324,17 +323,20 @@ def event_in_step(
     # Newton from a real step to the located point. The interpolant is only ~h^6 accurate,
     # and far less where the step runs on past the event into a kink of the field (a grain
     # caught by the bridge, falling back through s = 0 within its last step: the root 1 %
-    # off, the ledger open by 3e-5), and the linear move of `newton_to_event` errs by about
-    # correction^2 / 2 of the step's change: where the correction exceeds _NEWTON_AGAIN,
-    # Newton once more from a real step to the corrected point. One loop of one or two
+    # off, the ledger open by 3e-5). The move to the root is quadratic (its error ~
+    # correction^3; a linear one left 3.5e-8 of a ledger open at a correction of ~1e-6), and
+    # where the correction exceeds _NEWTON_AGAIN, Newton once more from a real step to the
+    # corrected point. One loop of one or two
     # rounds, so that the program holds the step once; a second round runs, under `vmap`,
     # only if some member needs it.
     def newton_from_step(carry):
         rnd, theta, _, _ = carry
         theta = jax.lax.stop_gradient(theta)
         y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
+        # the second derivative along the solution, f' f: one JVP of the field
+        _, curvature = jax.jvp(lambda z: rhs(z, args), (y_theta,), (k_theta,))
         y_event, correction = newton_to_event(
-            lambda z: values(z)[index], y_theta, h * k_theta, theta, active
+            lambda z: values(z)[index], y_theta, h * k_theta, theta, active, h * h * curvature
         )
         return rnd + 1, theta + correction, y_event, correction
 
@@ -405,12 +407,13 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     return theta, index
 
 
-def newton_to_event(value, y_theta, dy_dtheta, theta, active):
+def newton_to_event(value, y_theta, dy_dtheta, theta, active, d2y_dtheta2=None):
     """One Newton step on the step map from the interpolant's root `theta`.
 
     `value(y)`: the firing condition; `y_theta`: the step map's state at theta;
-    `dy_dtheta`: h f(y_theta). Returns `(y_event, correction)` (theta + correction is the
-    event's fraction of the step).
+    `dy_dtheta`: h f(y_theta); `d2y_dtheta2`: h^2 f'(y_theta) f(y_theta), if given, makes
+    the move to the root quadratic. Returns `(y_event, correction)` (theta + correction is
+    the event's fraction of the step).
 
     The correction -g / g' carries the implicit-function-theorem tangent (g' held fixed:
     second order at the root), and so does the state, moved along dy/dtheta = h f(y_theta).
@@ -424,6 +427,9 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active):
     usable = active & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
     correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
+    if d2y_dtheta2 is not None:
+        move = dy_dtheta + 0.5 * correction * jax.lax.stop_gradient(d2y_dtheta2)
+        return y_theta + correction * move, correction
     return y_theta + correction * dy_dtheta, correction
 
 

@@ -94,22 +94,36 @@ def test_stiff_creep_is_cheap_and_fails_loudly_past_its_budget():
         im.impact(params, v_in, max_steps=10)
 
 
-def test_a_grain_caught_by_the_bridge_within_its_first_step_closes_the_ledger():
-    """A 38 um grain that climbs only 10 nm of its 4.8 um bridge before the pull turns it
-    (roughness 23 um, so the gap clock runs almost as time): the withdrawal's first step,
-    accepted, runs on past the capture and back through s = 0, a kink of the field, where
-    the step's interpolant is 1 % off. The event's state must still be the solution's: the
-    ledger closes and the scipy reference agrees (both were off by 3e-5 of E_in)."""
-    from impactsim.reference import impact_reference
-
-    fields = dict(
+CAUGHT_BY_THE_BRIDGE = [
+    # climbs 10 nm of its 4.8 um bridge before the pull turns it: the first step runs on
+    # past the capture and back through s = 0, where its interpolant is 1 % off
+    ("sphere-plate", 0.0489, dict(
         R=3.82e-05, rho=1.44e4, E_star=6.83e10, eps=0.677, gamma=0.332, theta=0.704,
         Vt=7.71e-4, eta=1.76e-4, delta=2.3e-5, h_film=1.56e-6,
-    )  # fmt: skip
-    params, v_in = im.Params(**fields), 0.0489
+    )),
+    # two spheres: a Newton correction of ~1e-6 of the step, where a linear move to the
+    # root left the ledger open by 3.5e-8 of its largest term
+    ("sphere-sphere", 5.046e-3, dict(
+        R=7.61e-05, rho=5.38e3, E_star=1.57e10, eps=0.649, gamma=6.35e-3, theta=1.27,
+        Vt=0.136, eta=3.07e-4, delta=6.53e-5, h_film=2.21e-5,
+    )),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("geometry, v_in, fields", CAUGHT_BY_THE_BRIDGE)
+def test_a_grain_caught_by_the_bridge_within_a_long_step_closes_the_ledger(geometry, v_in, fields):
+    """Grains caught by the bridge in a step that, accepted, runs far past the capture:
+    the event's state must still be the solution's, not the interpolant's or a linear move
+    from it. The ledger closes to 1e-9 of its largest term and the scipy reference agrees
+    (both were open by 3e-5 and 3.5e-8, whatever the tolerance)."""
+    from impactsim.reference import impact_reference
+
+    params = im.Params(geometry=geometry, **fields)
     hit = im.impact(params, v_in)
     ref = impact_reference(params, v_in)
     assert bool(hit.stuck) and ref["stuck"]
-    assert abs(float(hit.ledger_residual)) < 1e-9
-    for key in ("E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air"):
-        assert float(getattr(hit, key)) == pytest.approx(ref[key], abs=1e-8 * ref["E_in"]), key
+    keys = ("E_in", "E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air")
+    largest = max(abs(float(getattr(hit, key))) for key in keys)
+    assert abs(float(hit.E_in - hit.E_out - hit.loss_total)) < 1e-9 * largest
+    for key in keys[1:]:
+        assert float(getattr(hit, key)) == pytest.approx(ref[key], abs=1e-8 * largest), key
