@@ -69,7 +69,7 @@ _LOCATE_ITERATIONS = 40  # Illinois iterations on the interpolant (cheap)
 _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 # A Newton correction above this (a fraction of the step) is followed by a second Newton
 # step from a real step
-_NEWTON_AGAIN = 1e-5
+_NEWTON_AGAIN = 1e-4
 
 
 def _combine(coefficients, ks):

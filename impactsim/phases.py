@@ -483,8 +483,13 @@ def rest_scales(c: Coefficients, floor):
 
 def slowness(s, v, c: Coefficients, pull, inverse_force, rest_floor):
     """The larger of the speed and the force over ms omega, less the floor (`at_rest`)."""
+    # Hertz k xi^(3/2) and the dashpot c xi^(1/4) dxi/dt by square roots, not powers:
+    # the machine evaluates this at every step
     xi = jnp.maximum(-s, 0.0)
-    force = forces.hertz_force(xi, c.k) + forces.contact_damping_force(xi, -v, c.c_damp) - pull
+    touching = xi > 0
+    root = jnp.sqrt(jnp.where(touching, xi, 1.0))
+    contact = jnp.where(touching, c.k * xi * root - c.c_damp * jnp.sqrt(root) * v, 0.0)
+    force = contact - pull
     return jnp.maximum(jnp.abs(v), jnp.abs(force) * inverse_force) - rest_floor
 
 
