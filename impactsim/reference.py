@@ -171,10 +171,11 @@ def impact_reference(
         rest_floor = 1e-4 * max(V, math.sqrt(pull * xi_rest / c["ms"]))
 
         def at_rest(s, v):  # slower than the floor, the force below ms omega floor
+            if pull <= 0:  # nothing holds the grain (omega = 0): never at rest
+                return 1.0
             xi = max(-s, 0.0)
             force = c["k"] * xi**1.5 + c["c_damp"] * xi**0.25 * -v - pull
-            slow = max(abs(v), abs(force) / (c["ms"] * omega)) - rest_floor
-            return slow if pull > 0 else 1.0
+            return max(abs(v), abs(force) / (c["ms"] * omega)) - rest_floor
 
         if params.clamp:
 

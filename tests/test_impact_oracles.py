@@ -119,3 +119,14 @@ def test_a_dry_grain_is_not_caught_where_the_clamp_lets_go(v_in):
     assert not bool(hit.stuck)
     gravity = 2 * float(dry.g * hit.t_contact) / v_in
     assert abs(float(hit.eps_eff) - 0.614) < gravity
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+def test_the_reference_without_a_pull_restitutes_eps(clamp):
+    """Nothing holds a dry grain without gravity: the scipy reference's rest event stays
+    off (the contact's natural frequency at rest is 0; it divided by it) and its
+    restitution is eps."""
+    from impactsim.reference import impact_reference
+
+    dry = im.Params(Vt=0.0, g=0.0, eta_air=0.0, eps=0.6, clamp=clamp)
+    assert impact_reference(dry, 0.6)["v_out"] == pytest.approx(0.36, rel=1e-7)
