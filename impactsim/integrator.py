@@ -427,10 +427,12 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active, d2y_dtheta2=None):
     usable = active & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
     correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
+    y_event = y_theta + correction * dy_dtheta
     if d2y_dtheta2 is not None:
-        move = dy_dtheta + 0.5 * correction * jax.lax.stop_gradient(d2y_dtheta2)
-        return y_theta + correction * move, correction
-    return y_theta + correction * dy_dtheta, correction
+        # the value only: the tangent stays the linear move's, the implicit function
+        # theorem's to first order (the curvature in it too put d eps / d alpha 1e-8 off)
+        y_event = y_event + jax.lax.stop_gradient(0.5 * correction**2 * d2y_dtheta2)
+    return y_event, correction
 
 
 def illinois(fn, index, g_lo, g_hi, active):
