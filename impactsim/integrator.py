@@ -326,9 +326,8 @@ def event_in_step(
     # off, the ledger open by 3e-5). The move to the root is quadratic (its error ~
     # correction^3; a linear one left 3.5e-8 of a ledger open at a correction of ~1e-6), and
     # where the correction exceeds _NEWTON_AGAIN, Newton once more from a real step to the
-    # corrected point. One loop of one or two
-    # rounds, so that the program holds the step once; a second round runs, under `vmap`,
-    # only if some member needs it.
+    # corrected point. One loop of one or two rounds, so that the program holds the step
+    # once; a second round runs, under `vmap`, only if some member needs it.
     def newton_from_step(carry):
         rnd, theta, _, _ = carry
         theta = jax.lax.stop_gradient(theta)

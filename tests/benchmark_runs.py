@@ -14,6 +14,17 @@ import pytest
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
+def benchmark_test(runs):
+    """The test of one `test_benchmarks*.py` file: each (script, tiny arguments, a line its
+    output must contain) of `runs` runs and prints that line."""
+
+    @pytest.mark.parametrize(("script", "arguments", "expected"), runs, ids=[r[0] for r in runs])
+    def test_benchmark_runs(script, arguments, expected, tmp_path):
+        run_benchmark(script, arguments, expected, tmp_path)
+
+    return test_benchmark_runs
+
+
 def run_benchmark(script, arguments, expected, tmp_path):
     """Run `script` with `arguments`; it must succeed and print `expected`."""
     if script == "bench_workers.py":

@@ -3,17 +3,13 @@ measure (their numbers are not checked here: speed is measured in `benchmarks/`,
 machine, never as a test). The impact's scripts; the other scripts in the other
 `test_benchmarks*.py` files (`benchmark_runs.py`)."""
 
-import pytest
-from benchmark_runs import run_benchmark
+from benchmark_runs import benchmark_test
 
 # (script, tiny arguments, a line its output must contain)
-RUNS = [
-    ("bench_impact.py", "--n 32 --n-scipy 2 --rounds 1 --devices 1", "solver overhead"),
-    ("bench_field.py", "--n 64 --rounds 1", "ratio: median"),
-    ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
-]
-
-
-@pytest.mark.parametrize(("script", "arguments", "expected"), RUNS, ids=[r[0] for r in RUNS])
-def test_benchmark_runs(script, arguments, expected, tmp_path):
-    run_benchmark(script, arguments, expected, tmp_path)
+test_benchmark_runs = benchmark_test(
+    [
+        ("bench_impact.py", "--n 32 --n-scipy 2 --rounds 1 --devices 1", "solver overhead"),
+        ("bench_field.py", "--n 64 --rounds 1", "ratio: median"),
+        ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
+    ]
+)

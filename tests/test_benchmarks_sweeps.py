@@ -3,17 +3,13 @@ measure (their numbers are not checked here: speed is measured in `benchmarks/`,
 machine, never as a test). The sweeps' and the random draw's scripts; the other scripts in
 the other `test_benchmarks*.py` files (`benchmark_runs.py`)."""
 
-import pytest
-from benchmark_runs import run_benchmark
+from benchmark_runs import benchmark_test
 
 # (script, tiny arguments, a line its output must contain)
-RUNS = [
-    ("bench_sweep.py", "--sizes 100 --devices 1 --scaling-size 100 --n-scipy 2", "impacts/s"),
-    ("bench_workers.py", "--workers 1", "empty cache"),
-    ("bench_random_params.py", "--n 8", "parameter sets"),
-]
-
-
-@pytest.mark.parametrize(("script", "arguments", "expected"), RUNS, ids=[r[0] for r in RUNS])
-def test_benchmark_runs(script, arguments, expected, tmp_path):
-    run_benchmark(script, arguments, expected, tmp_path)
+test_benchmark_runs = benchmark_test(
+    [
+        ("bench_sweep.py", "--sizes 100 --devices 1 --scaling-size 100 --n-scipy 2", "impacts/s"),
+        ("bench_workers.py", "--workers 1", "empty cache"),
+        ("bench_random_params.py", "--n 8", "parameter sets"),
+    ]
+)
