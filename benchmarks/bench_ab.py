@@ -3,7 +3,8 @@
 One worker process per version (a checkout's folder, e.g. made by `git worktree add
 /tmp/base HEAD~1`), each compiles the same batch of random impacts; then the driver asks them
 for timing rounds in turn (A, B, A, B, ...), so both see the same machine load. The table
-gives the median of the per-round ratios B/A and their range. Each version compiles with the
+gives the median of the per-round ratios B/A and their range, of wall time and of CPU time
+(all threads), and the ratio of each side's fastest round. Each version compiles with the
 XLA options it gives its own programs (`impactsim.compiler_options()`, where it has them):
 
     python benchmarks/bench_ab.py /tmp/base . [--n 10000] [--rounds 7] [--program traced]
@@ -58,8 +59,10 @@ print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).
                       steps=float(np.mean(out.num_steps)), path=im.__file__,
                       lines=run.as_text().count("\n"))), flush=True)
 for line in sys.stdin:
-    t = time.perf_counter(); jax.block_until_ready(run(x, v)); dt = time.perf_counter() - t
-    print(json.dumps(dict(us=dt / n * 1e6)), flush=True)
+    t, c = time.perf_counter(), time.process_time()
+    jax.block_until_ready(run(x, v))
+    dt, dc = time.perf_counter() - t, time.process_time() - c  # CPU time of all threads
+    print(json.dumps(dict(us=dt / n * 1e6, cpu_us=dc / n * 1e6)), flush=True)
 """
 
 
@@ -95,17 +98,20 @@ def main() -> None:
         proc = _start(path, args.n, args.program)
         workers[name] = (proc, json.loads(proc.stdout.readline()))
     info = {k: v[1] for k, v in workers.items()}
-    rounds = {"A": [], "B": []}
+    rounds, cpu = {"A": [], "B": []}, {"A": [], "B": []}
     for _ in range(args.rounds):
         for name in ("A", "B"):
             proc = workers[name][0]
             proc.stdin.write("go\n")
             proc.stdin.flush()
-            rounds[name].append(json.loads(proc.stdout.readline())["us"])
+            timing = json.loads(proc.stdout.readline())
+            rounds[name].append(timing["us"])
+            cpu[name].append(timing["cpu_us"])
     for proc, _ in workers.values():
         proc.stdin.close()
         proc.wait()
     ratios = [b / a for a, b in zip(rounds["A"], rounds["B"])]
+    cpu_ratios = [b / a for a, b in zip(cpu["A"], cpu["B"])]
     diff = max(abs(x - y) for x, y in zip(info["A"]["v_out"], info["B"]["v_out"]))
     for name in ("A", "B"):
         i = info[name]
@@ -113,12 +119,20 @@ def main() -> None:
             f"{name}: {i['path']}\n   trace+lower {i['lower']:.1f} s, XLA compile "
             f"{i['compile']:.1f} s ({i['lines']} lines of compiled HLO), "
             f"{statistics.median(rounds[name]):.1f} us/impact "
-            f"(range {min(rounds[name]):.1f}-{max(rounds[name]):.1f}), mean steps {i['steps']:.1f}"
+            f"(range {min(rounds[name]):.1f}-{max(rounds[name]):.1f}), CPU "
+            f"{statistics.median(cpu[name]):.1f} us/impact, mean steps {i['steps']:.1f}"
         )
     print(
         f"B/A time per impact: median {statistics.median(ratios):.3f} "
         f"(range {min(ratios):.3f}-{max(ratios):.3f}, {args.rounds} alternating rounds); "
         f"max |v_out difference| over the first 50: {diff:.1e} m/s"
+    )
+    # the least disturbed round of each side, and CPU time (which a waiting thread does not
+    # accrue): the figures that the machine's load moves least
+    print(
+        f"B/A fastest rounds: {min(rounds['B']) / min(rounds['A']):.3f}; CPU time per impact: "
+        f"median {statistics.median(cpu_ratios):.3f} (range {min(cpu_ratios):.3f}-"
+        f"{max(cpu_ratios):.3f}), fastest rounds {min(cpu['B']) / min(cpu['A']):.3f}"
     )
 
 

@@ -70,6 +70,10 @@ _LOCATE_TOL = 1e-14  # bracket width, as a fraction of the step
 # A Newton correction above this (a fraction of the step) is followed by a second Newton
 # step from a real step
 _NEWTON_AGAIN = 1e-4
+# Below this correction the move's second-order term is dropped: it is <= 0.5e-14 h^2 |f'f|.
+# Events located on a smooth step's interpolant need corrections of <= 1e-8 (a benchmark
+# batch of 2000: at most 4e-8); those past a kink 1e-6 and more.
+_CURVED = 1e-7
 
 
 def _combine(coefficients, ks):
@@ -332,10 +336,13 @@ def event_in_step(
         rnd, theta, _, _ = carry
         theta = jax.lax.stop_gradient(theta)
         y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
+
         # the second derivative along the solution, f' f: one JVP of the field
-        _, curvature = jax.jvp(lambda z: rhs(z, args), (y_theta,), (k_theta,))
+        def curvature():
+            return h * h * jax.jvp(lambda z: rhs(z, args), (y_theta,), (k_theta,))[1]
+
         y_event, correction = newton_to_event(
-            lambda z: values(z)[index], y_theta, h * k_theta, theta, active, h * h * curvature
+            lambda z: values(z)[index], y_theta, h * k_theta, theta, active, curvature
         )
         return rnd + 1, theta + correction, y_event, correction
 
@@ -406,20 +413,20 @@ def locate_in_step(values, interpolant, g, g_end, fired, directions, active):
     return theta, index
 
 
-def newton_to_event(value, y_theta, dy_dtheta, theta, active, d2y_dtheta2=None):
+def newton_to_event(value, y_theta, dy_dtheta, theta, active, curvature=None):
     """One Newton step on the step map from the interpolant's root `theta`.
 
     `value(y)`: the firing condition; `y_theta`: the step map's state at theta;
-    `dy_dtheta`: h f(y_theta); `d2y_dtheta2`: h^2 f'(y_theta) f(y_theta), if given, makes
-    the move to the root quadratic. Returns `(y_event, correction)` (theta + correction is
-    the event's fraction of the step).
+    `dy_dtheta`: h f(y_theta); `curvature()`, if given: h^2 f'(y_theta) f(y_theta), which
+    makes the move to the root quadratic where the correction exceeds `_CURVED`. Returns
+    `(y_event, correction)` (theta + correction is the event's fraction of the step).
 
     The correction -g / g' carries the implicit-function-theorem tangent (g' held fixed:
     second order at the root), and so does the state, moved along dy/dtheta = h f(y_theta).
     That is the ODE's own derivative, which the step map's matches to its local error
     (~rtol); it comes free (FSAL: the step's last stage is f at its end), where a JVP of
     the step would cost two more steps. The error of the linear move is ~ correction^2
-    ~ 1e-14.
+    h^2 |f'f| / 2: negligible on a smooth step (corrections ~1e-8), not past a kink.
     """
     g_theta, dg_dtheta = jax.jvp(value, (y_theta,), (dy_dtheta,))
     dy_dtheta, dg_dtheta = jax.lax.stop_gradient((dy_dtheta, dg_dtheta))
@@ -427,10 +434,14 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active, d2y_dtheta2=None):
     correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
     y_event = y_theta + correction * dy_dtheta
-    if d2y_dtheta2 is not None:
-        # the value only: the tangent stays the linear move's, the implicit function
-        # theorem's to first order (the curvature in it too put d eps / d alpha 1e-8 off)
-        y_event = y_event + jax.lax.stop_gradient(0.5 * correction**2 * d2y_dtheta2)
+    if curvature is not None:
+        # computed only where it matters: under `vmap`, a batch whose members all located
+        # their events to <= _CURVED skips the JVP. The value only: the tangent stays the
+        # linear move's, the implicit function theorem's to first order (the curvature in
+        # it too put d eps / d alpha 1e-8 off)
+        curved = usable & (jnp.abs(correction) > _CURVED)
+        second = if_any(curved, lambda _: curvature(), jnp.zeros_like(y_theta))
+        y_event = y_event + jax.lax.stop_gradient(0.5 * correction**2 * second)
     return y_event, correction
 
 
