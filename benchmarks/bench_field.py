@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import impactsim as im
-from impactsim import machine, phases
-from impactsim.integrator import rk_step
+from impactsim._model import machine, phases
+from impactsim._solver.integrator import rk_step
 
 STEPS = 50
 
@@ -43,7 +43,7 @@ def main() -> None:
 
         return jax.jit(jax.vmap(one))
 
-    contact = phases._scaled_field(phases.contact_law, phases.QuarticClock())
+    contact = phases.scaled_field(phases.contact_law, phases.QuarticClock())
     runs = {
         "machine field (per-member phase)": steps(
             machine._field, lambda ph, L: (machine._switches(ph, L, V, coef, True), coef)

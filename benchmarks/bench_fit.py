@@ -46,7 +46,7 @@ def _data(seed):
 def cold() -> None:
     """One fit in this (fresh) process; prints its time as JSON."""
     import impactsim as im
-    from impactsim.fitting import fit_return_map
+    from impactsim._inference.fitting import fit_return_map
 
     data = _data(0)  # the data's own simulation compiles return_map: not counted
     start = time.perf_counter()
@@ -59,8 +59,9 @@ def _reference_next(params, E_n, alpha):
     solve_ivp impact, Stokes rise to the apex."""
     from scipy.optimize import brentq
 
-    from impactsim.flight import phi1, phi2, stokes_apex_height
-    from impactsim.reference import impact_reference
+    from impactsim._experiment.flight import phi1, phi2, stokes_apex_height
+
+    from scipy_reference import impact_reference
 
     m, g = float(params.m), float(params.g)
     k = 6 * math.pi * float(params.eta_air) * float(params.R) / m
@@ -127,7 +128,7 @@ def main() -> None:
     cold_result = json.loads(out.stdout.strip().splitlines()[-1])
 
     import impactsim as im
-    from impactsim.fitting import fit_return_map
+    from impactsim._inference.fitting import fit_return_map
 
     datasets = [_data(seed) for seed in range(args.warm + 1)]
     fit_return_map(datasets[0], im.Params(**START), priors={"Vt": PRIOR}, profiles=())

@@ -24,8 +24,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from impactsim import compiler_options, fitting  # noqa: E402
-from impactsim.fitfile import load_fit_file  # noqa: E402
+from impactsim import compiler_options  # noqa: E402
+from impactsim._inference import fitting
+from impactsim._inference.fitfile import load_fit_file  # noqa: E402
 
 FIT_FILE = Path(__file__).resolve().parent.parent / "fits" / "paper-like" / "fit.toml"
 

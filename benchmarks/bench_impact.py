@@ -60,7 +60,8 @@ def _field_evaluation(n: int):
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim import compiler, machine, phases
+    from impactsim._compile import compiler
+    from impactsim._model import machine, phases
 
     coef = phases.Coefficients.from_params(im.Params())
 
@@ -88,7 +89,8 @@ def _draws(n, seed=0):
 
 def _scipy_cases(n: int):
     import impactsim as im
-    from impactsim.reference import impact_reference
+
+    from scipy_reference import impact_reference
 
     params = im.Params()
     alpha = float(params.alpha)  # the same inversion, computed once
@@ -111,7 +113,7 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     import impactsim as im
-    from impactsim import compiler  # impactsim's own compile options
+    from impactsim._compile import compiler  # impactsim's own compile options
 
     params = im.Params()
     v_in, Vt = (jnp.asarray(x) for x in _draws(n))

@@ -66,9 +66,9 @@ def run_batch(
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim.impact import V_FLOOR
-    from impactsim.phases import Coefficients, creeps
-    from impactsim.results import code_of
+    from impactsim._core.results import code_of
+    from impactsim._model.impact import V_FLOOR
+    from impactsim._model.phases import Coefficients, creeps
 
     def one(f, v):
         params = im.Params(geometry=geometry, **f)
@@ -94,7 +94,7 @@ def run_batch(
 
 
 def report(fields: dict, out: dict, elapsed: float, seed: int) -> None:
-    from impactsim.results import message_of
+    from impactsim._core.results import message_of
 
     n = len(out["code"])
     film = fields["h_film"] > 0
@@ -140,7 +140,8 @@ def _reference_case(case):
     import signal
 
     import impactsim as im
-    from impactsim.reference import impact_reference
+
+    from scipy_reference import impact_reference
 
     i, values, v_in, limit = case
 
@@ -228,7 +229,7 @@ def stiff_cost(rounds: int = 3) -> None:
     import jax.numpy as jnp
 
     import impactsim as im
-    from impactsim.results import code_of
+    from impactsim._core.results import code_of
 
     n = 10_000
     rng = np.random.default_rng(1)

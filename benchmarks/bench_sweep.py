@@ -32,7 +32,8 @@ def _grid(size: int) -> dict:
 
 def _scipy_per_impact(n: int) -> float:
     import impactsim as im
-    from impactsim.reference import impact_reference
+
+    from scipy_reference import impact_reference
 
     params = im.Params()
     alpha = float(params.alpha)
@@ -52,7 +53,7 @@ def child(sizes: list[int], chunk: int, n_scipy: int) -> dict:
     import jax
 
     import impactsim as im
-    from impactsim.sweeps import sweep
+    from impactsim._sweep.sweeps import sweep
 
     params = im.Params()
     rows = []

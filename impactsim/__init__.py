@@ -1,33 +1,61 @@
-"""impactsim: a differentiable JAX model of a wet impact, every joule booked to its channel."""
+"""impactsim: a differentiable JAX model of a wet impact, every joule booked to its channel.
+
+The package's layout follows its architecture, each family a private folder whose public
+names are re-exported here (arrows point one way, from each line to those above it):
+
+- `_core`: the parameters' allowed ranges and the error codes (`RESULTS`);
+- `_compile`: XLA's options, the persistent cache, exported programs;
+- `_solver`: the fused Dopri8 step with exact events, the stiff integrator, derivatives;
+- `_model`: parameters, force laws, restitution, phases, the phase machine, `impact`;
+- `_experiment`: flights, drops and return maps, trajectories, tracking of records;
+- `_inference`: fits of return maps and trajectories, fit files, sensitivities;
+- `_sweep`: sweeps over parameter grids, on every device, to xarray, Zarr and Dask;
+- `plots`, `report`, `cli`: figures, tables and the command line.
+"""
+
+import importlib.metadata
 
 import jax
 
 # float64 everywhere: contact lasts ~8 us inside ~0.1 s flights, overlaps are ~1 um in mm gaps.
 jax.config.update("jax_enable_x64", True)
 
-from . import cache as _cache  # noqa: E402
+from ._compile import cache as _cache  # noqa: E402
 
 _cache._at_import()  # the persistent compilation cache, unless the user configured one
 
-from . import closed_forms, forces  # noqa: E402
-from .compiler import compiler_options  # noqa: E402
-from .drop import DropResult, drop, return_map  # noqa: E402
-from .fitting import FitError, FitResult, Prior, fit_return_map  # noqa: E402
-from .impact import ImpactResult, impact  # noqa: E402
-from .params import Params  # noqa: E402
-from .restitution import (  # noqa: E402
-    EPS_MIN,
-    alpha_closed_form,
-    alpha_from_eps,
-    restitution_of_alpha,
-)
-from .results import RESULTS, SimulationError, check_result  # noqa: E402
-from .returnmap import ReturnMap  # noqa: E402
-from .sensitivity import Sensitivity, sensitivity  # noqa: E402
-from .sweeps import sweep  # noqa: E402  (xarray, zarr, dask: imported when a sweep runs)
-from .tracking import apex_energies, fit_flights, from_bounce_times  # noqa: E402
-from .trajectory import Trajectory, trajectory  # noqa: E402
-from .trajectory_fit import fit_trajectory  # noqa: E402
+from ._compile.compiler import compiler_options as compiler_options  # noqa: E402
+from ._core.ranges import EPS_MIN as EPS_MIN  # noqa: E402
+from ._core.results import RESULTS as RESULTS  # noqa: E402
+from ._core.results import SimulationError as SimulationError  # noqa: E402
+from ._core.results import check_result as check_result  # noqa: E402
+from ._experiment.drop import DropResult as DropResult  # noqa: E402
+from ._experiment.drop import drop as drop  # noqa: E402
+from ._experiment.drop import return_map as return_map  # noqa: E402
+from ._experiment.returnmap import ReturnMap as ReturnMap  # noqa: E402
+from ._experiment.tracking import apex_energies as apex_energies  # noqa: E402
+from ._experiment.tracking import fit_flights as fit_flights  # noqa: E402
+from ._experiment.tracking import from_bounce_times as from_bounce_times  # noqa: E402
+from ._experiment.trajectory import Trajectory as Trajectory  # noqa: E402
+from ._experiment.trajectory import trajectory as trajectory  # noqa: E402
+from ._inference.fitting import FitError as FitError  # noqa: E402
+from ._inference.fitting import FitResult as FitResult  # noqa: E402
+from ._inference.fitting import Prior as Prior  # noqa: E402
+from ._inference.fitting import fit_return_map as fit_return_map  # noqa: E402
+from ._inference.sensitivity import Sensitivity as Sensitivity  # noqa: E402
+from ._inference.sensitivity import sensitivity as sensitivity  # noqa: E402
+from ._inference.trajectory_fit import fit_trajectory as fit_trajectory  # noqa: E402
+from ._model import closed_forms as closed_forms  # noqa: E402
+from ._model import forces as forces  # noqa: E402
+from ._model.impact import ImpactResult as ImpactResult  # noqa: E402
+from ._model.impact import impact as impact  # noqa: E402
+from ._model.params import Params as Params  # noqa: E402
+from ._model.restitution import alpha_closed_form as alpha_closed_form  # noqa: E402
+from ._model.restitution import alpha_from_eps as alpha_from_eps  # noqa: E402
+from ._model.restitution_ode import restitution_of_alpha as restitution_of_alpha  # noqa: E402
+from ._sweep.sweeps import sweep as sweep  # noqa: E402  (xarray, zarr, dask: when a sweep runs)
+
+__version__ = importlib.metadata.version("impactsim")
 
 __all__ = [
     "DropResult",

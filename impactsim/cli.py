@@ -11,12 +11,12 @@ import argparse
 import math
 import sys
 
-from . import closed_forms
-from .drop import drop
-from .impact import impact
-from .params import FIELD_RANGES, Params
+from ._core.results import to_host
+from ._experiment.drop import drop
+from ._model import closed_forms
+from ._model.impact import impact
+from ._model.params import FIELD_RANGES, Params
 from .report import channel_table, drop_table
-from .results import to_host
 
 
 def _parse_sets(items: list[str]) -> dict:
@@ -83,8 +83,8 @@ def cmd_reproduce(args) -> None:
 
 def _run(fn, *args, **kwargs):
     """Call `fn`; bad input and run-time model errors become a one-line message."""
-    from .fitting import FitError
-    from .results import SimulationError
+    from ._core.results import SimulationError
+    from ._inference.fitting import FitError
 
     try:
         return fn(*args, **kwargs)
@@ -102,7 +102,7 @@ def _run(fn, *args, **kwargs):
 def cmd_drop(args) -> None:
     params = _params(args)
     if args.plot:  # the trajectory carries its drop: one simulation for table and figures
-        from .trajectory import trajectory
+        from ._experiment.trajectory import trajectory
 
         traj = _run(trajectory, params, args.height, args.bounces)
         result = traj.drop
@@ -120,7 +120,7 @@ def _plot_drop(params, args, traj) -> None:
     import numpy as np
 
     from . import plots
-    from .drop import return_map
+    from ._experiment.drop import return_map
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -149,8 +149,8 @@ def _plot_drop(params, args, traj) -> None:
 
 
 def cmd_track(args) -> None:
-    from .returnmap import ReturnMap
-    from .tracking import consecutive_apex_energies, read_track_csv
+    from ._experiment.returnmap import ReturnMap
+    from ._experiment.tracking import consecutive_apex_energies, read_track_csv
 
     params = _params(args)
     t, s = _run(read_track_csv, args.trajectory)
@@ -169,7 +169,7 @@ def cmd_track(args) -> None:
 
 
 def cmd_sensitivity(args) -> None:
-    from .sensitivity import DEFAULT_WRT, sensitivity
+    from ._inference.sensitivity import DEFAULT_WRT, sensitivity
 
     params = _params(args)
     outputs = tuple(args.outputs.split(",")) if args.outputs else None
@@ -212,8 +212,8 @@ def _pairs(items: list[str], what: str) -> dict[str, list[float]]:
 
 def _fit_spec(args):
     """A `FitSpec` from a fit.toml, or from a return-map CSV and the options."""
-    from .fitfile import FitSpec, load_fit_file
-    from .returnmap import ReturnMap
+    from ._experiment.returnmap import ReturnMap
+    from ._inference.fitfile import FitSpec, load_fit_file
 
     if args.source.endswith(".toml"):
         if args.free or args.prior or args.start or args.set:
@@ -242,7 +242,7 @@ def cmd_fit(args) -> None:
 
     import numpy as np
 
-    from .drop import return_map
+    from ._experiment.drop import return_map
 
     spec = _fit_spec(args)
     print(f"fitting {spec.title}: free {', '.join(spec.free)}")
@@ -330,7 +330,7 @@ def cmd_sweep(args) -> None:
 
     import numpy as np
 
-    from .sweeps import sweep
+    from ._sweep.sweeps import sweep
 
     params = _params(args)
     grid = _parse_grid(args.grid)
@@ -387,7 +387,7 @@ def cmd_sweep(args) -> None:
 
 
 def cmd_cache(args) -> None:
-    from . import cache
+    from ._compile import cache
 
     if args.action == "clear":
         removed = cache.clear()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .impact import CHANNELS, ImpactResult
+from ._model.impact import CHANNELS, ImpactResult
 
 _LABELS = {
     "dry": "solid damping (dry)",

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.autodiff import batch_jvp, jacobian_jvp
+from impactsim._solver.autodiff import batch_jvp, jacobian_jvp
 
 CALLS = []
 

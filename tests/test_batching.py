@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.batching import BLOCKS_PER_BATCH, run_on_active
+from impactsim._solver.batching import BLOCKS_PER_BATCH, run_on_active
 
 
 def _work(active, inputs):

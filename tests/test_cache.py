@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from impactsim import cache
+from impactsim._compile import cache
 
 SCRIPT = textwrap.dedent(
     """
@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent(
     )
     start = time.perf_counter()
     import impactsim as im
-    from impactsim import cache
+    from impactsim._compile import cache
     result = im.impact(im.Params(), 0.6)
     print(json.dumps(dict(v_out=float(result.v_out), hits=len(hits), info=cache.info(),
                           seconds=time.perf_counter() - start)))

@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import quad
 
 import impactsim as im
-from impactsim import closed_forms as cf
-from impactsim import forces
+from impactsim._model import closed_forms as cf
+from impactsim._model import forces
 
 
 @pytest.mark.parametrize("Vt", [1e-4, 0.01, 0.1, 0.25, 0.5])

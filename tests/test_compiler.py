@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import compiler
+from impactsim._compile import compiler
 
 NEW_JAXLIB = tuple(int(p) for p in jaxlib.__version__.split(".")[:2]) >= (0, 11)
 
@@ -55,7 +55,7 @@ def test_programs_with_and_without_the_option_agree(fresh):
 
 
 def test_impactsims_programs_are_compiled_with_the_options(fresh, tmp_path):
-    from impactsim import aot
+    from impactsim._compile import aot
 
     fresh.delenv("XLA_FLAGS", raising=False)
     calls = []
@@ -77,7 +77,7 @@ def test_impactsims_programs_are_compiled_with_the_options(fresh, tmp_path):
 
 
 def test_export_lets_lapack_calls_through_in_one_trace(monkeypatch):
-    from impactsim import aot
+    from impactsim._compile import aot
 
     traces = []
     real_export = jax.export.export

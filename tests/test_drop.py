@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import closed_forms, flight
+from impactsim._experiment import flight
+from impactsim._model import closed_forms
 
 BOUNCES = 12
 
@@ -98,7 +99,7 @@ def test_return_map_agrees_with_consecutive_apexes():
 def test_drop_vmaps_over_height_and_params_in_a_sweep():
     """A drop sweep is jit(vmap(drop)) over a grid: each point equals its own drop."""
     pytest.importorskip("xarray")
-    from impactsim.sweeps import sweep
+    from impactsim._sweep.sweeps import sweep
 
     p = im.Params()
     H0, eps = np.array([0.01, 0.02, 0.04]), np.array([0.7, 0.9])

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim.reference import impact_reference
+
+from reference import impact_reference
 
 PARAMS = im.Params(Vt=0.085)
 

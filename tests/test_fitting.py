@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import fitting
-from impactsim.cli import main
-from impactsim.fitfile import load_fit_file
-from impactsim.fitting import (
+from impactsim._experiment.tracking import noise_estimate
+from impactsim._inference import fitting
+from impactsim._inference.fitfile import load_fit_file
+from impactsim._inference.fitting import (
     LOSSES,
     FitError,
     fit_return_map,
@@ -28,7 +28,8 @@ from impactsim.fitting import (
     robust_residuals,
     to_unconstrained,
 )
-from impactsim.trajectory_fit import fit_trajectory
+from impactsim._inference.trajectory_fit import fit_trajectory
+from impactsim.cli import main
 
 SIGMA = 5e-9  # J per apex energy
 WATER = im.Params()
@@ -359,7 +360,7 @@ def test_trajectory_fit_agrees_with_the_return_map_route(record):
     via_map = fit_return_map(data, start, ("eps", "Vt"), profiles=())
     # route 2: every frame of every flight, release height and time fitted too
     # (cut where apex_energies cuts, s_c + 3 sigma, so that both see the same frames)
-    sigma_s = im.tracking.noise_estimate(s, truth)
+    sigma_s = noise_estimate(s, truth)
     direct = fit_trajectory(t, s, start, ("eps", "Vt"), cut=float(truth.s_c) + 3 * sigma_s)
     assert direct.names == ("eps", "Vt", "H0", "t0")
     assert direct.converged and direct.redchi < 1.5

@@ -7,9 +7,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import impactsim as im
-from impactsim import closed_forms, flight
 
 # strong drag (a 50 um grain) through weak (the 1 mm bead) to none
+from impactsim._experiment import flight
+from impactsim._model import closed_forms
+
 CASES = [im.Params(R=5e-5), im.Params(R=3e-4), im.Params(), im.Params(eta_air=0.0)]
 
 

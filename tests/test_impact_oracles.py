@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import closed_forms as cf
+from impactsim._model import closed_forms as cf
 
 SPEEDS = jnp.array([0.05, 0.2, 0.6, 1.5, 5.0])
 EPS = jnp.array([0.3, 0.6, 0.82, 0.99])
@@ -81,7 +81,7 @@ def test_overdamped_contact_is_caught_at_rest_where_the_pull_holds_it(eps, v_in)
     without its speed ever changing sign. It is caught at rest, where its speed falls to
     the floor (1e-4 of the speed the pull gives), short of rest by floor / lambda,
     lambda = omega (zeta - sqrt(zeta^2 - 1)) the slow rate of the linearised contact."""
-    from impactsim.reference import impact_reference
+    from reference import impact_reference
 
     p = im.Params(
         R=12e-6, rho=2164.0, E_star=1.2e9, eps=eps, gamma=0.36, theta=0.94, Vt=3.2e-4,
@@ -126,7 +126,7 @@ def test_the_reference_without_a_pull_restitutes_eps(clamp):
     """Nothing holds a dry grain without gravity: the scipy reference's rest event stays
     off (the contact's natural frequency at rest is 0; it divided by it) and its
     restitution is eps."""
-    from impactsim.reference import impact_reference
+    from reference import impact_reference
 
     dry = im.Params(Vt=0.0, g=0.0, eta_air=0.0, eps=0.6, clamp=clamp)
     assert impact_reference(dry, 0.6)["v_out"] == pytest.approx(0.36, rel=1e-7)

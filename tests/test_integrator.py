@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.integrator import integrate_to_event, rk_step
+from impactsim._solver.integrator import integrate_to_event, rk_step
 
 
 def _oscillator(y, omega):

@@ -69,7 +69,7 @@ def test_stiff_creep_is_cheap_and_fails_loudly_past_its_budget():
     evaluations): the stiff integrator takes it in a few dozen. Past a step budget the
     impact must raise, never return garbage.
     """
-    from impactsim.reference import impact_reference
+    from reference import impact_reference
 
     fields = dict(
         R=3.3546e-4,
@@ -116,7 +116,7 @@ def test_a_grain_caught_by_the_bridge_within_a_long_step_closes_the_ledger(geome
     the event's state must still be the solution's, not the interpolant's or a linear move
     from it. The ledger closes to 1e-9 of its largest term and the scipy reference agrees
     (both were open by 3e-5 and 3.5e-8, whatever the tolerance)."""
-    from impactsim.reference import impact_reference
+    from reference import impact_reference
 
     params = im.Params(geometry=geometry, **fields)
     hit = im.impact(params, v_in)

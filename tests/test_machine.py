@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import machine, phases
-from impactsim.impact import SEGMENT_PHASES, _impact_floats, impact_with_segments
+from impactsim._model import machine, phases
+from impactsim._model.impact import SEGMENT_PHASES, _impact_floats, impact_with_segments
 
 CLAMPED = (phases.APPROACH, phases.CONTACT_CLAMPED, phases.COAST, phases.WITHDRAWAL)
 OUTPUTS = ("v_out", "E_out", "loss_dry", "loss_cap", "loss_visc", "loss_air", "t_contact")
@@ -38,7 +38,7 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
     L, V, v_floor = jnp.asarray(3e-6), jnp.asarray(0.4), jnp.asarray(1e-6)
     scales = phases.Scales.of(L, V, coef.ms)
     switches = machine._switches(jnp.asarray(number), L, V, coef, clamp)
-    reference = phases._scaled_field(phase.law, phase.clock)
+    reference = phases.scaled_field(phase.law, phase.clock)
     rng = np.random.default_rng(number)
     for y in _states(rng, 50, in_contact=number in (1, 2)):
         y = jnp.asarray(y)

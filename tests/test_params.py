@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim.params import FIELD_RANGES
+from impactsim._model.params import FIELD_RANGES
 
 BAD_VALUES = {
     "R": [0.0, -1e-3],

@@ -97,7 +97,8 @@ def test_tabulated_inverse_is_exact_to_the_ode_over_the_whole_range():
 
 
 def test_stored_table_is_the_one_the_ode_gives():
-    from impactsim.restitution import _CLAMPED_TABLE, clamped_table
+    from impactsim._model.restitution import _CLAMPED_TABLE
+    from impactsim._model.restitution_ode import clamped_table
 
     np.testing.assert_allclose(clamped_table(), np.array(_CLAMPED_TABLE), rtol=0, atol=1e-11)
 

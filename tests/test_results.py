@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import aot, fitting, sweeps
-from impactsim.results import RESULTS, SimulationError, check_result, from_code, message_of
+from impactsim._compile import aot
+from impactsim._core.results import RESULTS, SimulationError, check_result, from_code, message_of
+from impactsim._inference import fitting
+from impactsim._sweep import sweeps
 
 P = im.Params()
 # a 0.3 mm grain creeping through 45 um of a viscous film: 4857 steps (test_ledger)

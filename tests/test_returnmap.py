@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.returnmap import ReturnMap
+from impactsim._experiment.returnmap import ReturnMap
 
 E_N = [4e-6, 3e-6, 2e-6, 1e-6]
 E_NEXT = [3e-6, 2e-6, 1e-6, 0.5e-6]

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import phases
-from impactsim.impact import V_FLOOR, impact_with_segments
-from impactsim.machine import may_creep
-from impactsim.phases import Coefficients, creep_stiffness
-from impactsim.reference import impact_reference
-from impactsim.stiff import extrapolated_step, integrate_to_event_stiff
+from impactsim._model import phases
+from impactsim._model.impact import V_FLOOR, impact_with_segments
+from impactsim._model.machine import may_creep
+from impactsim._model.phases import Coefficients, creep_stiffness
+from impactsim._solver.stiff import extrapolated_step, integrate_to_event_stiff
+
+from reference import impact_reference
 
 
 def _riccati(y, a):  # y' = -a y^2, t' = 1: y = 1 / (1 + a t)

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim import sweeps as sweep_module
-from impactsim.impact import CHANNELS
-from impactsim.sweeps import make_spec, sweep
+from impactsim._model.impact import CHANNELS
+from impactsim._sweep import sweeps as sweep_module
+from impactsim._sweep.sweeps import make_spec, sweep
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -179,7 +179,7 @@ FORCED_DEVICES = """
 import json, sys
 import numpy as np, jax
 import impactsim as im
-from impactsim.sweeps import _local_devices, sweep
+from impactsim._sweep.sweeps import _local_devices, sweep
 assert len(_local_devices(0)) == 4
 ds = sweep(im.Params(), {"Vt": np.array(VOLUMES), "v_in": np.linspace(0.03, 1.5, 128)},
            chunk=128, progress=False)
@@ -211,7 +211,7 @@ def _slow_blocks():
     cache takes milliseconds, and the kill below needs blocks still in flight)."""
     import time
 
-    import impactsim.sweeps as module
+    import impactsim._sweep.sweeps as module
 
     original = module.compute_block
 

@@ -1,7 +1,7 @@
 """Bounce energies from tracked heights and from impact times (impactsim.tracking).
 
 Every record here is SYNTHETIC: free flights made from the closed form
-`impactsim.flight.stokes_path` (or, for Schiller-Naumann drag, scipy's solve_ivp), sampled at
+`stokes_path` (or, for Schiller-Naumann drag, scipy's solve_ivp), sampled at
 the paper's 491.3 frames/s, with the frames near the plate (s <= s_c: impact and bridge)
 replaced by a non-ballistic filler, and, where stated, Gaussian tracking noise of 5-10 um.
 """
@@ -13,15 +13,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim.flight import drag_rate, fall, phi1, phi2, rise, stokes_path
-from impactsim.params import Params
-from impactsim.tracking import (
+from impactsim._experiment.flight import drag_rate, fall, phi1, phi2, rise, stokes_path
+from impactsim._experiment.tracking import (
     FlightFit,
     apex_energies,
     fit_flights,
     from_bounce_times,
     noise_estimate,
 )
+from impactsim._model.params import Params
 
 FPS = 491.3  # the paper's camera
 DT = 1.0 / FPS
@@ -252,7 +252,7 @@ def test_noisy_coverage_and_bias(start_at_release):
 
 def _impact_times(params, v):
     """SYNTHETIC impact times: flights launched from the plate at speeds `v`, rise and fall
-    from `impactsim.flight`, in closed form."""
+    from the flight module (`_experiment.flight`), in closed form."""
     up = rise(params, jnp.asarray(v), method="closed-form")
     down = fall(params, up.height, method="closed-form")
     T = np.asarray(up.duration + down.duration)

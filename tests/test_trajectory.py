@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim.drop import _drop_jit, _prepare_drop
-from impactsim.impact import SEGMENT_PHASES
-from impactsim.phases import Coefficients
-from impactsim.trajectory import SEGMENTS, _sample, trajectory
+from impactsim._experiment.drop import drop_program, prepare_drop
+from impactsim._experiment.trajectory import SEGMENTS, _sample, trajectory
+from impactsim._model.impact import SEGMENT_PHASES
+from impactsim._model.phases import Coefficients
 
 BOUNCES = 12
 FILM = im.Params(h_film=2e-5)  # a 20 um film: the impact has all four phases
@@ -22,7 +22,7 @@ def test_sampled_phases_end_where_the_next_one_starts():
     duration lands on the next phase's start state, and the withdrawal on rupture: the
     trajectory sampler and the event-driven phase machine agree."""
     p = FILM
-    d, seg = _drop_jit(*_prepare_drop(p, 0.02, BOUNCES, 1e-10, 1e-10, 16384, "auto", True))
+    d, seg = drop_program(*prepare_drop(p, 0.02, BOUNCES, 1e-10, 1e-10, 16384, "auto", True))
     assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9  # a wet drop with a film
     coef = Coefficients.from_params(p)
     seg = {k: np.asarray(v) for k, v in seg.items()}

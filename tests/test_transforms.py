@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim.reference import impact_reference
+
+from reference import impact_reference
 
 OUTPUTS = ("v_out", "loss_dry", "loss_cap", "loss_visc", "loss_air")
 FIELDS = ("eps", "Vt", "delta", "eta", "gamma", "R")

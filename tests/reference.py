@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .params import Params
+from impactsim import Params
 
 V_FLOOR = 1e-6
 

@@ -30,10 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._core.results import RESULTS
+from .._solver.autodiff import anchored
+from .._solver.batching import run_on_active
+from .._solver.integrator import control_step, crossed, event_in_step, first_true, rk_step
 from . import forces
-from .autodiff import anchored
-from .batching import run_on_active
-from .integrator import control_step, crossed, event_in_step, first_true, rk_step
 from .params import Params
 from .phases import (
     APPROACH,
@@ -51,7 +52,6 @@ from .phases import (
     run_phase,
     slowness,
 )
-from .results import RESULTS
 
 Scalar = Float[Array, ""]
 

@@ -30,13 +30,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from . import aot
-from .autodiff import batch_jvp
-from .drop import _check_drop_params, _check_options, _Options, bounce_from_energy
-from .machine import may_creep
-from .params import FIELD_RANGES, Params
-from .results import is_concrete
-from .returnmap import ReturnMap
+from .._compile import aot
+from .._core.results import is_concrete
+from .._experiment.drop import DropOptions, bounce_from_energy, check_drop_params, check_options
+from .._experiment.returnmap import ReturnMap
+from .._model.machine import may_creep
+from .._model.params import FIELD_RANGES, Params
+from .._solver.autodiff import batch_jvp
 
 FIELDS = tuple(FIELD_RANGES)  # every float field of Params, in declaration order
 DEFAULT_FREE = ("eps", "Vt", "delta")
@@ -200,7 +200,7 @@ def _point_fields(z, arrays: _Arrays, driven: tuple[str, ...]) -> dict:
     return fields
 
 
-def _model(z, arrays: _Arrays, statics: dict, opts: _Options, driven: tuple[str, ...]):
+def _model(z, arrays: _Arrays, statics: dict, opts: DropOptions, driven: tuple[str, ...]):
     """E_{n+1} of every data point at free values z (0 where the model captures).
 
     NaN where the simulation failed at this trial point (a spent step budget): the
@@ -369,7 +369,7 @@ class _Problem:
     entry_sets: tuple[tuple[str, ...], ...]  # the data sets each entry acts on
     priors: dict[str, Prior]  # keyed by entry label
     absolute_sigma: bool
-    opts: _Options
+    opts: DropOptions
     tol: float
     max_steps: int
     loss: str = "linear"
@@ -533,7 +533,7 @@ def _build_problem(
     for s, p in per_set.items():
         if not isinstance(p, Params):
             raise TypeError(f"params for {s!r} must be impactsim.Params, got {type(p).__name__}")
-        _check_drop_params(p)
+        check_drop_params(p)
         for name in _STATIC_OPTIONS:
             if getattr(p, name) != getattr(per_set[sets[0]], name):
                 raise ValueError(
@@ -589,7 +589,7 @@ def _build_problem(
         )
     # the creep's integrator only if some set has a film, or its thickness is fitted
     creep = "h_film" in fields or any(may_creep(per_set[s]) for s in sets)
-    opts = _check_options(per_set[sets[0]], rtol, atol, max_steps, "auto", creep=creep)
+    opts = check_options(per_set[sets[0]], rtol, atol, max_steps, "auto", creep=creep)
     return _Problem(
         sets=sets,
         data=data,

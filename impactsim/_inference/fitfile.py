@@ -37,8 +37,8 @@ import dataclasses
 import os
 import tomllib
 
-from .params import FIELD_RANGES, Params
-from .returnmap import ReturnMap
+from .._experiment.returnmap import ReturnMap
+from .._model.params import FIELD_RANGES, Params
 
 _TOP_KEYS = {"title", "data", "free", "shared", "params", "start", "priors", "sets", "fit"}
 _STATIC_KEYS = {"geometry", "clamp", "drag", "bridge"}

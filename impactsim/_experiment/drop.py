@@ -16,14 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from . import aot
-from .flight import _check_method, _fall, _rise
-from .impact import ImpactResult, impact_forward, impact_masked, impact_with_segments
-from .impact import _as_dict as _impact_as_dict
-from .impact import _from_dict as _impact_from_dict
-from .machine import may_creep
-from .params import Params
-from .results import (
+from .._compile import aot
+from .._core.results import (
     RESULTS,
     array_module,
     check_result,
@@ -34,6 +28,12 @@ from .results import (
     is_concrete,
     range_result,
 )
+from .._model.impact import ImpactResult, impact_forward, impact_masked, impact_with_segments
+from .._model.impact import result_as_dict as _impact_as_dict
+from .._model.impact import result_from_dict as _impact_from_dict
+from .._model.machine import may_creep
+from .._model.params import Params
+from .flight import _check_method, _fall, _rise
 
 
 class DropResult(eqx.Module):
@@ -92,7 +92,7 @@ class DropResult(eqx.Module):
         return xp.where(complete, (E_n - E_next - lost) / xp.where(E_n > 0, E_n, 1.0), 0.0)
 
 
-class _Options(eqx.Module):
+class DropOptions(eqx.Module):
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
@@ -105,7 +105,7 @@ class _Options(eqx.Module):
     creep: bool = eqx.field(static=True, default=True)
 
 
-def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
+def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
     """From an apex at gap `apex` (if `alive`): fall, impact, rise to the next apex.
 
     Where the bounce does not happen its phases are skipped; `v_spare`, a valid impact
@@ -150,7 +150,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: _Options):
     )
 
 
-def _check_drop_params(params: Params):
+def check_drop_params(params: Params):
     if params.geometry != "sphere-plate":
         raise ValueError("a drop needs geometry='sphere-plate' (two grains do not bounce apart)")
     g = params.g
@@ -171,28 +171,28 @@ def _check_height(params: Params, H0, name="H0"):
         )
 
 
-def _check_options(params, rtol, atol, max_steps, flight_method, segments=False, creep=None):
+def check_options(params, rtol, atol, max_steps, flight_method, segments=False, creep=None):
     """The options of a drop's program; `creep`: whether its impacts can creep through a
     film (default: as `params` allow, `machine.may_creep`)."""
     _check_method(params, flight_method, "flight")  # an unknown or impossible flight method
     creep = may_creep(params) if creep is None else bool(creep)
-    return _Options(rtol, atol, max_steps, flight_method, segments, creep=creep)
+    return DropOptions(rtol, atol, max_steps, flight_method, segments, creep=creep)
 
 
-def _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=False):
-    """Validate a drop request; the arguments of `_drop_jit`."""
+def prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=False):
+    """Validate a drop request; the arguments of `drop_program`."""
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
     if not (isinstance(bounces, int | np.integer) and bounces > 0):
         raise ValueError(f"bounces must be a positive int, got {bounces!r}")
-    _check_drop_params(params)
+    check_drop_params(params)
     _check_height(params, H0)
-    opts = _check_options(params, rtol, atol, max_steps, flight, segments)
+    opts = check_options(params, rtol, atol, max_steps, flight, segments)
     return params, jnp.asarray(H0, jnp.float64), int(bounces), opts
 
 
 @eqx.filter_jit
-def _drop_jit(params: Params, H0, bounces: int, opts: _Options) -> DropResult:
+def drop_program(params: Params, H0, bounces: int, opts: DropOptions) -> DropResult:
     bad_height = ~(jnp.isfinite(H0) & (H0 > params.h_film))
     inputs = fail_where(bad_height, RESULTS.below_film, range_result(params))
     runs = inputs == RESULTS.successful  # bad inputs: every bounce is skipped
@@ -260,17 +260,17 @@ def drop(
 
     A `DropResult`.
     """
-    request = _prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight)
+    request = prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight)
     if is_concrete(request[:2]):  # at top level: a program a later process can load
         params, H0, bounces, opts = request
 
         def run(params, H0):
-            return _drop_as_dict(_drop_jit(params, H0, bounces, opts))
+            return _drop_as_dict(drop_program(params, H0, bounces, opts))
 
         out = aot.call_with_params("drop", run, params, H0, static=(bounces, opts))
         result = _drop_from_dict(out)
     else:
-        result = _drop_jit(*request)
+        result = drop_program(*request)
     if throw:
         check_result(result.result, "drop")
     return result
@@ -295,7 +295,7 @@ def _drop_from_dict(out: dict) -> DropResult:
 _RETURN_MAP_CHUNK = 16  # concrete inputs go through in chunks of one shape: one compilation
 
 
-def bounce_from_energy(params: Params, E_n, opts: _Options):
+def bounce_from_energy(params: Params, E_n, opts: DropOptions):
     """One bounce from an apex of energy `E_n` (a scalar): `(E_{n+1}, result code)`.
 
     The return map's model, shared by `return_map` and the fits.
@@ -310,12 +310,12 @@ def bounce_from_energy(params: Params, E_n, opts: _Options):
 
 
 @eqx.filter_jit
-def _return_map_jit(params: Params, E_n, opts: _Options):
+def _return_map_jit(params: Params, E_n, opts: DropOptions):
     """E_{n+1} and result codes for a 1-D batch of apex energies (vmapped bounces)."""
     return jax.vmap(lambda e: bounce_from_energy(params, e, opts))(E_n)
 
 
-def _return_map_chunked(params: Params, E_n, opts: _Options):
+def _return_map_chunked(params: Params, E_n, opts: DropOptions):
     """(E_next, codes) of the shape of E_n."""
     flat = jnp.ravel(E_n)
     shape = jnp.shape(E_n)
@@ -370,14 +370,14 @@ def return_map(
     """
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
-    _check_drop_params(params)
+    check_drop_params(params)
     if not isinstance(E_n, jax.core.Tracer):
         arr = np.asarray(E_n, dtype=float)
         if not np.all(np.isfinite(arr) & (arr > 0)):
             raise ValueError(f"E_n must be finite and > 0 J, got {arr!r}")
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
             _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
-    opts = _check_options(params, rtol, atol, max_steps, flight)
+    opts = check_options(params, rtol, atol, max_steps, flight)
     E_next, codes = _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)
     if throw:
         check_result(from_code(codes), "return_map")

@@ -14,12 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .drop import DropResult, _drop_jit, _prepare_drop
+from .._core.results import check_result
+from .._model.impact import SEGMENT_PHASES
+from .._model.params import Params
+from .._model.phases import Coefficients, Scales, flight_law, scaled_field
+from .drop import DropResult, drop_program, prepare_drop
 from .flight import _check_method, fall, stokes_path
-from .impact import SEGMENT_PHASES
-from .params import Params
-from .phases import Coefficients, Scales, _scaled_field, flight_law
-from .results import check_result
 
 # Segment kinds, as stored per frame in `Trajectory.segment`.
 SEGMENTS = ("rest", "flight", "approach", "contact", "coast", "withdrawal", "captured")
@@ -58,7 +58,7 @@ def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts):
     import diffrax  # at trace time only (importing it costs a new process ~0.6 s)
 
     scales = Scales.of(L, V, coef.ms)
-    fields = [_scaled_field(law) for law in _LAWS]
+    fields = [scaled_field(law) for law in _LAWS]
     scaled_ts = ts / (L / V)
     y0 = jnp.stack([s0 / L, v0 / V, 0.0, 0.0, 0.0, 0.0])
 
@@ -131,8 +131,8 @@ def trajectory(
         raise ValueError(f"fps = {fps!r} must be finite and > 0")
     if not np.isfinite(t0):
         raise ValueError(f"t0 = {t0!r} must be finite")
-    request = _prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, flight, segments=True)
-    result, seg = _drop_jit(*request)
+    request = prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, flight, segments=True)
+    result, seg = drop_program(*request)
     check_result(result.result, "trajectory")
     method = _check_method(params, flight)
     m, g = float(params.m), float(params.g)

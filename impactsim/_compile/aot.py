@@ -38,8 +38,9 @@ def _source_hash() -> str:
     global _SOURCE_HASH
     if _SOURCE_HASH is None:
         digest = hashlib.sha256()
-        for path in sorted(Path(__file__).parent.glob("*.py")):
-            digest.update(path.name.encode())
+        package = Path(__file__).parents[1]
+        for path in sorted(package.rglob("*.py")):
+            digest.update(path.relative_to(package).as_posix().encode())
             digest.update(path.read_bytes())
         digest.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__}".encode())
         digest.update(jax.default_backend().encode())

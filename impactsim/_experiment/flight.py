@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .autodiff import jacobian_jvp
-from .params import Params
-from .phases import FALL, RISE, Coefficients, run_phase
-from .results import RESULTS, check_result, fail_where
+from .._core.results import RESULTS, check_result, fail_where
+from .._model.params import Params
+from .._model.phases import FALL, RISE, Coefficients, run_phase
+from .._solver.autodiff import jacobian_jvp
 
 Scalar = Float[Array, "*batch"]
 METHODS = ("auto", "closed-form", "integrated")

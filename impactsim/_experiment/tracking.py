@@ -21,9 +21,9 @@ import warnings
 
 import numpy as np
 
+from .._model.forces import schiller_naumann_factor
+from .._model.params import Params
 from .flight import drag_rate, phi1, phi2, stokes_apex_height
-from .forces import schiller_naumann_factor
-from .params import Params
 
 MIN_FRAMES = 3  # two parameters per flight, and at least one degree of freedom left
 MARGIN_FLOOR = 1e-6  # [m], the smallest default margin above s_c
@@ -87,7 +87,7 @@ def _check_times(t, name: str) -> None:
         )
 
 
-def _check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
+def check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(min_frames, bool) or not isinstance(min_frames, int | np.integer):
         raise ValueError(f"min_frames must be an int, got {min_frames!r}")
     if min_frames < MIN_FRAMES:
@@ -347,7 +347,7 @@ def fit_flights(
 def _fit_flights(t, s, params, margin, min_frames):
     """`fit_flights`, and the frame ranges of the flights it skipped."""
     m, g, s_c, k = _check_params(params, "fit_flights")
-    t, s = _check_record(t, s, min_frames)
+    t, s = check_record(t, s, min_frames)
     noise = _noise(s, s_c)
     if margin is None:
         margin = max(MARGIN_NOISE_FACTOR * noise, MARGIN_FLOOR)

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .results import RESULTS
+from .._core.results import RESULTS
 
 
 class _Tableau:

@@ -23,7 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .drop import _check_drop_params, _check_options, _drop_jit, _Options
+from .._core.results import RESULTS
+from .._experiment.drop import DropOptions, check_drop_params, check_options, drop_program
+from .._experiment.flight import stokes_path
+from .._experiment.tracking import check_record, fit_flights, noise_estimate
+from .._model.machine import may_creep
+from .._model.params import FIELD_RANGES, Params
 from .fitting import (
     DEFAULT_FREE,
     ENTRY_BUCKET,
@@ -38,11 +43,6 @@ from .fitting import (
     residual_noise,
     to_unconstrained,
 )
-from .flight import stokes_path
-from .machine import may_creep
-from .params import FIELD_RANGES, Params
-from .results import RESULTS
-from .tracking import _check_record, fit_flights, noise_estimate
 
 FRAME_BUCKET = 64  # fitted frames are padded to a multiple of this (one compilation)
 NUISANCE = ("H0", "t0")
@@ -109,7 +109,7 @@ def _track_residuals(z, args):
     params = Params(**fields, **statics)
     H0 = pick(arrays.nuisance_entry[0], arrays.nuisance_base[0])
     t0 = pick(arrays.nuisance_entry[1], arrays.nuisance_base[1])
-    result = _drop_jit(params, H0, bounces, opts)
+    result = drop_program(params, H0, bounces, opts)
     model = _flight_frames(params, result, H0, arrays.t - t0)
     # a failed simulation at this trial point: NaN residuals, so the step is rejected
     model = jnp.where(result.result == RESULTS.successful, model, jnp.nan)
@@ -125,7 +125,7 @@ class _TrackProblem:
     params: dict[str, Params]
     names: tuple[str, ...]
     priors: dict
-    opts: _Options
+    opts: DropOptions
     bounces: int
     tol: float
     max_steps: int
@@ -272,8 +272,8 @@ def fit_trajectory(
     params = Params() if params is None else params
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
-    _check_drop_params(params)
-    t, s = _check_record(t, s, 8)
+    check_drop_params(params)
+    t, s = check_record(t, s, 8)
     free = (free,) if isinstance(free, str) else tuple(free)
     for name in free:
         if name not in FIELD_RANGES:
@@ -298,7 +298,7 @@ def fit_trajectory(
     if int(used.sum()) <= len(names):
         raise ValueError(f"only {int(used.sum())} frames above the bridge range")
     creep = "h_film" in free or may_creep(params)
-    opts = _check_options(params, 1e-10, 1e-10, 16384, "auto", creep=creep)
+    opts = check_options(params, 1e-10, 1e-10, 16384, "auto", creep=creep)
     problem = _TrackProblem(
         track=Track(jnp.asarray(t[used]), jnp.asarray(s[used]), sigma),
         params={"trajectory": params},

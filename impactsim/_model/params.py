@@ -4,7 +4,6 @@ arXiv:0708.2597, give the model)."""
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Literal
 
 import equinox as eqx
@@ -13,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .restitution import EPS_MIN, alpha_from_eps
+from .._core.ranges import FIELD_RANGES, describe_range, in_range
+from .restitution import alpha_from_eps
 
 GEOMETRIES = ("sphere-plate", "sphere-sphere")
 DRAG_LAWS = ("stokes", "schiller-naumann")
@@ -26,48 +26,6 @@ def _as_float(x) -> Float[Array, ...]:
 
 def _field(default: float):
     return eqx.field(default=default, converter=_as_float)
-
-
-# Allowed range of every float field: (lower, lower_inclusive, upper, upper_inclusive, unit).
-# `None` means unbounded on that side; NaN and infinities are always rejected.
-FIELD_RANGES: dict[str, tuple[float | None, bool, float | None, bool, str]] = {
-    "R": (0.0, False, None, False, "m"),
-    "rho": (0.0, False, None, False, "kg/m^3"),
-    "g": (0.0, True, None, False, "m/s^2"),
-    "E_star": (0.0, False, None, False, "Pa"),
-    "eps": (EPS_MIN, True, 1.0, True, ""),  # alpha(eps) is tabulated down to EPS_MIN
-    "gamma": (0.0, True, None, False, "N/m"),
-    "theta": (0.0, True, math.pi / 2, False, "rad"),
-    "Vt": (0.0, True, None, False, "(V / R^3)"),
-    "eta": (0.0, True, None, False, "Pa s"),
-    "delta": (0.0, False, None, False, "m"),
-    "h_film": (0.0, True, None, False, "m"),
-    "eta_air": (0.0, True, None, False, "Pa s"),
-    "rho_air": (0.0, True, None, False, "kg/m^3"),
-}
-
-
-def describe_range(name: str) -> str:
-    """The allowed range of field `name` as interval text, e.g. `(0, 1]`."""
-    lo, lo_inc, hi, hi_inc, _ = FIELD_RANGES[name]
-    left = ("[" if lo_inc else "(") + ("-inf" if lo is None else f"{lo:g}")
-    right = ("inf" if hi is None else f"{hi:g}") + ("]" if hi_inc else ")")
-    return f"{left}, {right}"
-
-
-def in_range(name: str, value):
-    """Elementwise: does `value` lie in the allowed range of field `name` (and is finite)?
-
-    Works on concrete numpy values and on traced JAX arrays alike.
-    """
-    lo, lo_inc, hi, hi_inc, _ = FIELD_RANGES[name]
-    xp = np if isinstance(value, np.ndarray | float | int) else jnp
-    ok = xp.isfinite(value)
-    if lo is not None:
-        ok = ok & ((value >= lo) if lo_inc else (value > lo))
-    if hi is not None:
-        ok = ok & ((value <= hi) if hi_inc else (value < hi))
-    return ok
 
 
 def _is_concrete(x) -> bool:

@@ -19,7 +19,7 @@ import numpy as np
 from equinox._enum import EnumerationItem  # building an item from a code passed as data
 from jaxtyping import Array, ArrayLike
 
-from .params import FIELD_RANGES, Params, describe_range, in_range
+from .ranges import FIELD_RANGES, describe_range, in_range
 
 
 class RESULTS(eqx.Enumeration):
@@ -120,7 +120,7 @@ def check_result(result: RESULTS, what: str = "impactsim") -> None:
     raise SimulationError(f"{what}: {message_of(first)}{where}", result)
 
 
-def range_result(params: Params) -> RESULTS:
+def range_result(params) -> RESULTS:
     """`RESULTS.<field>_out_of_range` for the first traced field of `params` outside its
     range (concrete fields are checked when the `Params` is built)."""
     result = RESULTS.successful

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .drop import _prepare_drop, drop
-from .impact import CHANNELS, impact
-from .params import FIELD_RANGES, Params
+from .._experiment.drop import drop, prepare_drop
+from .._model.impact import CHANNELS, impact
+from .._model.params import FIELD_RANGES, Params
 
 IMPACT_OUTPUTS = (
     "v_out",
@@ -145,7 +145,7 @@ def sensitivity(
         title = f"Sensitivity of one impact at v_in = {float(v_in):g} m/s"
     else:
         # validates params, H0 and bounces eagerly, without running the drop
-        _prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, "auto")
+        prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, "auto")
         allowed = drop_outputs(bounces)
         outputs = tuple(outputs) if outputs is not None else allowed[:bounces]
         _check_names(outputs, wrt, allowed)

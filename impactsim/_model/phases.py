@@ -15,11 +15,11 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from .._core.results import RESULTS
+from .._solver.integrator import integrate_to_event
+from .._solver.stiff import integrate_to_event_stiff
 from . import forces
-from .integrator import integrate_to_event
 from .params import Params
-from .results import RESULTS
-from .stiff import integrate_to_event_stiff
 
 Scalar = Float[Array, ""]
 
@@ -245,7 +245,7 @@ class Phase(eqx.Module):
     h0: float = eqx.field(static=True, default=1e-3)
 
 
-def _scaled_field(law, clock: QuarticClock | GapClock | None = None):
+def scaled_field(law, clock: QuarticClock | GapClock | None = None):
     """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2)[, extra]).
 
     With a `clock` the independent variable is the clock's, and the clock carries one extra
@@ -281,7 +281,7 @@ def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, ma
     """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
     import diffrax  # only this backend needs it (importing it costs a new process ~1 s)
 
-    from .root_finding import EventBisection
+    from .._solver.root_finding import EventBisection
 
     event = diffrax.Event(
         tuple(lambda t, y, args, c=c, **kw: c(y, args[0]) for c in conditions)
@@ -351,7 +351,7 @@ def run_phase(
     scales = Scales.of(L, V, coef.ms)
     zero = jnp.zeros_like(s0)
     y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero] + [zero] * (phase.clock is not None))
-    field = _scaled_field(phase.law, phase.clock)
+    field = scaled_field(phase.law, phase.clock)
     conditions = [_scaled_condition(c) for c in phase.conditions]
     args = (coef, scales, v_floor)
     problem = (field, y0, args, conditions, phase.directions, skip)

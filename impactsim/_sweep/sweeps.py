@@ -32,11 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import compiler
-from .drop import _check_drop_params, drop
-from .impact import CHANNELS, check_solver_options, impact
-from .params import FIELD_RANGES, Params, describe_range, in_range
-from .results import RESULTS, code_of, message_of
+from .._compile import compiler
+from .._core.results import RESULTS, code_of, message_of
+from .._experiment.drop import check_drop_params, drop
+from .._model.impact import CHANNELS, check_solver_options, impact
+from .._model.params import FIELD_RANGES, Params, describe_range, in_range
 
 # what a sweep can compute, with units (attributes of the Dataset's variables)
 IMPACT_SWEEP_OUTPUTS = {
@@ -223,7 +223,7 @@ def make_spec(
     if "result" not in outputs:  # every sweep keeps which points failed, and why
         outputs = (*outputs, "result")
     if mode == "drop":
-        _check_drop_params(params)  # geometry and g
+        check_drop_params(params)  # geometry and g
         if "g" in values and np.any(values["g"] <= 0):
             raise ValueError("a drop sweep needs g > 0 at every grid point")
         if not (isinstance(bounces, int) and bounces > 0):

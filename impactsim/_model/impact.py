@@ -17,8 +17,20 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from . import aot, forces
-from .autodiff import jacobian_jvp
+from .._compile import aot
+from .._core.results import (
+    RESULTS,
+    array_module,
+    check_result,
+    code_of,
+    fail_where,
+    first_failure,
+    from_code,
+    is_concrete,
+    range_result,
+)
+from .._solver.autodiff import jacobian_jvp
+from . import forces
 from .machine import ledger, may_creep, run_machine
 from .params import Params
 from .phases import (
@@ -31,17 +43,6 @@ from .phases import (
     Coefficients,
     PhaseEnd,
     run_phase,
-)
-from .results import (
-    RESULTS,
-    array_module,
-    check_result,
-    code_of,
-    fail_where,
-    first_failure,
-    from_code,
-    is_concrete,
-    range_result,
 )
 
 # The phases in the order of `impact_with_segments` (the coast is inactive without the clamp).
@@ -298,14 +299,14 @@ def _result(v_in, out: dict) -> ImpactResult:
     )
 
 
-def _as_dict(hit: ImpactResult) -> dict:
+def result_as_dict(hit: ImpactResult) -> dict:
     """The fields of an `ImpactResult` as arrays (`result` as its code), and back."""
     out = {f.name: getattr(hit, f.name) for f in dataclasses.fields(hit)}
     out["result"] = code_of(hit.result)
     return out
 
 
-def _from_dict(out: dict) -> ImpactResult:
+def result_from_dict(out: dict) -> ImpactResult:
     return ImpactResult(**{**out, "result": from_code(out["result"])})
 
 
@@ -445,10 +446,10 @@ def impact(
     options = (rtol, atol, max_steps, backend, masked, creep)
     if is_concrete((params, v_in)):  # at top level: a program a later process can load
         out = aot.call_with_params(
-            "impact", lambda p, v: _as_dict(_impact_jit(p, v, *options)), params, v_in,
+            "impact", lambda p, v: result_as_dict(_impact_jit(p, v, *options)), params, v_in,
             static=options,
         )  # fmt: skip
-        result = _from_dict(out)
+        result = result_from_dict(out)
     else:
         result = _impact_jit(params, v_in, *options)
     if throw:

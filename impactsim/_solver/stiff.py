@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from .._core.results import RESULTS
 from .integrator import (
     finish_at_event,
     if_any,
@@ -39,7 +40,6 @@ from .integrator import (
     newton_to_event,
     step_to_event,
 )
-from .results import RESULTS
 
 SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
 # The substeps after each column's first (which starts at y, where the field is known):

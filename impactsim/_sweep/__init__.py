@@ -1,0 +1,1 @@
+"""Sweeps over parameter grids: blocks on every device, xarray and Zarr, Dask."""
