@@ -1,6 +1,9 @@
 """Params: defaults, derived quantities, validation with clear messages."""
 
 import math
+import os
+import subprocess
+import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -91,3 +94,21 @@ def test_bad_solver_options_raise():
         im.impact(im.Params(), 0.5, rtol=0.0)
     with pytest.raises(ValueError, match="backend"):
         im.impact(im.Params(), 0.5, backend="euler")
+
+
+def test_float32_is_refused_with_a_clear_error():
+    # in a process of its own: switching x64 off here would change every later test's dtypes
+    code = (
+        "import jax, impactsim as im\n"
+        "assert jax.config.jax_enable_x64  # the import turns float64 on\n"
+        "assert im.Params().R.dtype == 'float64'\n"
+        "jax.config.update('jax_enable_x64', False)\n"
+        "try:\n"
+        "    im.Params()\n"
+        "except RuntimeError as e:\n"
+        "    print('refused:', e)\n"
+    )
+    env = {**os.environ, "IMPACTSIM_CACHE_DIR": "off"}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr
+    assert "refused: impactsim needs float64" in run.stdout

@@ -80,6 +80,13 @@ class Params(eqx.Module):
     bridge: Literal["static"] = eqx.field(default="static", static=True)
 
     def __check_init__(self):
+        if not jax.config.jax_enable_x64:
+            # contact lasts ~8 us inside ~0.1 s flights, overlaps are ~1 um in mm gaps: float32
+            # loses the contact's energies and the ledger (`import impactsim` turns it on)
+            raise RuntimeError(
+                "impactsim needs float64, and jax_enable_x64 was switched off after importing "
+                "impactsim; leave it on (jax.config.update('jax_enable_x64', True))"
+            )
         for name, allowed in (
             ("geometry", GEOMETRIES),
             ("drag", DRAG_LAWS),

@@ -33,13 +33,8 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from .._core.results import RESULTS
-from .integrator import (
-    finish_at_event,
-    if_any,
-    locate_in_step,
-    newton_to_event,
-    step_to_event,
-)
+from .events import if_any, locate_in_step, newton_to_event
+from .integrator import finish_at_event, step_to_event
 
 SUBSTEPS = (1, 2, 3, 4, 5, 6, 7, 8)  # the harmonic sequence
 # The substeps after each column's first (which starts at y, where the field is known):

@@ -1,0 +1,126 @@
+"""The Dopri8 step (diffrax's Prince-Dormand 8(7) tableau), its dense output and the
+step-size controller: what the fused integrators (`integrator`, the impact's phase machine)
+take one step with."""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+
+class _Tableau:
+    """diffrax's Dopri8 tableau as numpy arrays, read on first use: importing diffrax costs
+    a new process ~1 s, which a process that loads its programs (`aot`) never needs."""
+
+    def __init__(self):
+        import diffrax
+
+        tableau = diffrax.Dopri8.tableau
+        self.A = [np.asarray(a, dtype=np.float64) for a in tableau.a_lower]
+        self.B = np.asarray(tableau.b_sol, dtype=np.float64)
+        self.B_ERR = np.asarray(tableau.b_error, dtype=np.float64)
+        # Bogacki-Shampine dense output, as diffrax ships it: (14 stages, 6 coefficients)
+        self.DENSE = np.asarray(diffrax.Dopri8.interpolation_cls.eval_coeffs, dtype=np.float64)
+        # the stages as one matrix: row i combines k_0 .. k_13 into stage i + 1's argument
+        self.STAGE_MATRIX = np.zeros((len(self.A), len(self.A) + 1))
+        for i, row in enumerate(self.A):
+            self.STAGE_MATRIX[i, : len(row)] = row
+
+
+@functools.cache
+def _tableau() -> _Tableau:
+    return _Tableau()
+
+
+_ORDER = 8
+_SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
+
+
+def _combine(coefficients, ks):
+    total = None
+    for c, k in zip(coefficients, ks):
+        if c != 0.0:
+            total = c * k if total is None else total + c * k
+    return total
+
+
+def _stages_unrolled(rhs, y, h, k0, args):
+    ks = [k0]
+    for a_row in _tableau().A:
+        ks.append(rhs(y + h * _combine(a_row, ks), args))
+    return jnp.stack(ks)
+
+
+def _stages_looped(rhs, y, h, k0, args):
+    matrix = jnp.asarray(_tableau().STAGE_MATRIX, y.dtype)
+    ks = jnp.zeros((matrix.shape[1],) + y.shape, y.dtype).at[0].set(k0)
+
+    def stage(i, ks):
+        combined = jnp.sum(matrix[i].reshape((-1,) + (1,) * y.ndim) * ks, axis=0)
+        return ks.at[i + 1].set(rhs(y + h * combined, args))
+
+    return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
+
+
+def rk_stages(rhs, y, h, k0, args, looped=False):
+    """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
+
+    `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
+    of 13 (trace, lowering and XLA compile shrink), but several times slower per step
+    under `vmap` (the loop blocks XLA's fusion). Even the two steps of event location,
+    taken once per phase, cost an impact batch 20-50 % more run time looped (measured:
+    benchmarks/README.md), so only scalar problems whose run time does not matter loop.
+    """
+    return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
+
+
+def rk_step(rhs, y, h, k0, args, looped=False):
+    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
+    ks = rk_stages(rhs, y, h, k0, args, looped)
+    # elementwise sums, not a matrix product: under vmap a small dot is several times slower
+    y1 = y + h * _combine(_tableau().B, ks)
+    err = h * _combine(_tableau().B_ERR, ks)
+    return y1, err, ks[-1]
+
+
+class Interpolant(eqx.Module):
+    """diffrax's Dopri8 interpolant of one step, y(t + theta h), as a polynomial in theta.
+
+    About h^6 accurate (rtol 1e-10 steps: ~1e-7), against h^9 for the step map, so it
+    only finds the event time to start Newton. Its coefficients are formed once from the
+    step's 14 stages; each evaluation is then a Horner sum (event location evaluates it
+    tens of times). `components`: the state components to keep (all by default).
+    """
+
+    y: Float[Array, " n"]
+    h: Float[Array, ""]
+    coefficients: list[Float[Array, " n"]]  # highest power first, as `jnp.polyval`
+
+    def __init__(self, y, h, ks, components=None):
+        if components is not None:
+            y, ks = y[jnp.asarray(components)], ks[:, jnp.asarray(components)]
+        self.y, self.h = y, h
+        stages = list(ks)
+        self.coefficients = [_combine(column, stages) for column in _tableau().DENSE.T]
+
+    def __call__(self, theta):
+        total = self.coefficients[0]
+        for c in self.coefficients[1:]:
+            total = total * theta + c
+        return self.y + self.h * theta * total
+
+
+def control_step(y, y1, err, h, rejected, rtol, atol):
+    """The I-controller: `(accept, next step size)` for a trial step y -> y1 of size h."""
+    scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
+    error = jnp.sqrt(jnp.mean((err / scale) ** 2))
+    error = jnp.where(jnp.isfinite(error), error, jnp.inf)
+    factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
+    factor_max = jnp.where(rejected, 1.0, _FACTOR_MAX)
+    h_next = h * jnp.clip(jax.lax.stop_gradient(factor), _FACTOR_MIN, factor_max)
+    return error <= 1.0, h_next
