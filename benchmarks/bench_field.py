@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import impactsim as im
-from impactsim._model import machine, phases
-from impactsim._solver.integrator import rk_step
+from impactsim._model import clocks, laws, machine_field, phases
+from impactsim._solver.dopri8 import rk_step
 
 STEPS = 50
 
@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=10_000)
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
-    coef = phases.Coefficients.from_params(im.Params())
+    coef = laws.Coefficients.from_params(im.Params())
     L, V = 1e-5, 0.5
 
     def steps(field, args_of):
@@ -43,19 +43,20 @@ def main() -> None:
 
         return jax.jit(jax.vmap(one))
 
-    contact = phases.scaled_field(phases.contact_law, phases.QuarticClock())
+    contact = phases.scaled_field(laws.contact_law, clocks.QuarticClock())
     runs = {
         "machine field (per-member phase)": steps(
-            machine._field, lambda ph, L: (machine._switches(ph, L, V, coef, True), coef)
+            machine_field._field,
+            lambda ph, L: (machine_field._switches(ph, L, V, coef, True), coef),
         ),
         "contact law alone": steps(
-            contact, lambda ph, L: (coef, phases.Scales.of(L, V, coef.ms), 0.0)
+            contact, lambda ph, L: (coef, clocks.Scales.of(L, V, coef.ms), 0.0)
         ),
     }
     n = args.n
     y0 = jnp.tile(jnp.asarray([-0.1, -1.0, 0, 0, 0, 0, 0.1]), (n, 1))
     y0 = y0 * jnp.linspace(0.5, 1.5, n)[:, None]
-    phase = jnp.full(n, machine.IN_CONTACT, jnp.int32)
+    phase = jnp.full(n, machine_field.IN_CONTACT, jnp.int32)
     for f in runs.values():
         jax.block_until_ready(f(y0, phase))
     times = {k: [] for k in runs}

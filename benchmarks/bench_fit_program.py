@@ -25,8 +25,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from impactsim import compiler_options  # noqa: E402
-from impactsim._inference import fitting
 from impactsim._inference.fitfile import load_fit_file  # noqa: E402
+from impactsim._inference.problem import _build_problem, _residuals
 
 FIT_FILE = Path(__file__).resolve().parent.parent / "fits" / "paper-like" / "fit.toml"
 
@@ -48,7 +48,7 @@ def main() -> None:
     if args.generator != "both":
         generators = {args.generator: generators.get(args.generator, package or None)}
     spec = load_fit_file(FIT_FILE)
-    problem = fitting._build_problem(
+    problem = _build_problem(
         spec.data, spec.params, spec.free, spec.shared, spec.priors, 1e-10, 1e-10, 16384,
         1e-8, 200,
     )  # fmt: skip
@@ -57,7 +57,7 @@ def main() -> None:
     z0 = jnp.asarray(problem.z_start(dict(zip(problem.names, (0.7, 0.1, 1e-5)))))
 
     def residuals(z, arrays):
-        return fitting._residuals(z, (arrays, *rest))
+        return _residuals(z, (arrays, *rest))
 
     def with_jacobian(z, arrays):
         r, linear = jax.linearize(lambda x: residuals(x, arrays), z)

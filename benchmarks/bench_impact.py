@@ -61,16 +61,16 @@ def _field_evaluation(n: int):
 
     import impactsim as im
     from impactsim._compile import compiler
-    from impactsim._model import machine, phases
+    from impactsim._model import laws, machine_field
 
-    coef = phases.Coefficients.from_params(im.Params())
+    coef = laws.Coefficients.from_params(im.Params())
 
     def one(y, scale):
-        args = (machine._switches(machine.IN_CONTACT + 0 * scale.astype(int), 1e-5 * scale,
-                                  0.5, coef, True), coef)  # fmt: skip
+        args = (machine_field._switches(machine_field.IN_CONTACT + 0 * scale.astype(int),
+                                        1e-5 * scale, 0.5, coef, True), coef)  # fmt: skip
 
         def body(_, y):  # feeds the result back: each evaluation depends on the last
-            return y + 1e-30 * machine._field(y, args)
+            return y + 1e-30 * machine_field._field(y, args)
 
         return jax.lax.fori_loop(0, FIELD_REPEATS, body, y)
 

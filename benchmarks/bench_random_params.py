@@ -68,7 +68,8 @@ def run_batch(
     import impactsim as im
     from impactsim._core.results import code_of
     from impactsim._model.impact import V_FLOOR
-    from impactsim._model.phases import Coefficients, creeps
+    from impactsim._model.laws import Coefficients
+    from impactsim._model.phases import creeps
 
     def one(f, v):
         params = im.Params(geometry=geometry, **f)

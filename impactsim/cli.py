@@ -84,7 +84,7 @@ def cmd_reproduce(args) -> None:
 def _run(fn, *args, **kwargs):
     """Call `fn`; bad input and run-time model errors become a one-line message."""
     from ._core.results import SimulationError
-    from ._inference.fitting import FitError
+    from ._inference.fit_result import FitError
 
     try:
         return fn(*args, **kwargs)

@@ -18,16 +18,19 @@ import pytest
 
 import impactsim as im
 from impactsim._experiment.tracking import noise_estimate
-from impactsim._inference import fitting
+from impactsim._inference.coordinates import to_unconstrained
+from impactsim._inference.fit_result import FitError
 from impactsim._inference.fitfile import load_fit_file
-from impactsim._inference.fitting import (
+from impactsim._inference.fitting import fit_return_map
+from impactsim._inference.least_squares import (
     LOSSES,
-    FitError,
-    fit_return_map,
+    _gauss_newton_gain,
+    _settled,
+    _solve,
     plain_residuals,
     robust_residuals,
-    to_unconstrained,
 )
+from impactsim._inference.problem import _Problem
 from impactsim._inference.trajectory_fit import fit_trajectory
 from impactsim.cli import main
 
@@ -247,16 +250,16 @@ def test_a_solve_at_the_models_resolution_ends_converged(z0):
     assert spent.result == optx.RESULTS.nonlinear_max_steps_reached
     # the fits' solver ends once its trust region is below the tolerance, on that plateau,
     # and says so (code 4): the fit then stands if chi^2 is stationary there, as it is
-    sol = fitting._solve(_resolved_to_a_micron, jnp.array([z0]), None, 1e-8, budget)
+    sol = _solve(_resolved_to_a_micron, jnp.array([z0]), None, 1e-8, budget)
     assert int(sol.code) == 4 and int(sol.steps) < budget
     assert abs(float(sol.z[0]) - 1.0) < 0.5e-6
-    assert fitting._settled(sol, 1)
+    assert _settled(sol, 1)
     # ... not where a Gauss-Newton step would still lower it (a failure boundary, say)
     away = eqx.tree_at(lambda s: s.residuals, sol, sol.residuals + 10.0 * sol.jacobian[:, 0])
-    assert not fitting._settled(away, 1)
+    assert not _settled(away, 1)
     # ... and does not stop early where a descent goes on: Rosenbrock's curved valley
-    valley = fitting._solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-10, 200)
-    assert int(valley.code) in (0, 4) and fitting._settled(valley, 2)
+    valley = _solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-10, 200)
+    assert int(valley.code) in (0, 4) and _settled(valley, 2)
     np.testing.assert_allclose(np.asarray(valley.z), [1.0, 1.0], atol=1e-8)
 
 
@@ -267,9 +270,9 @@ def test_failures_say_why(clean_maps, monkeypatch):
     # A spent step budget. The solver's own report of it, on a cheap problem (Rosenbrock's
     # valley, 2 steps from far away), then its translation into FitError on a real fit
     # (a different fit_steps would compile the simulator's solver again: ~1 min).
-    spent = fitting._solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-8, 2)
+    spent = _solve(_rosenbrock, jnp.array([-1.2, 1.0]), None, 1e-8, 2)
     assert int(spent.code) == 1 and int(spent.steps) == 2
-    real_solve = fitting._Problem.solve
+    real_solve = _Problem.solve
 
     def solve_spending_the_budget(self, z0, held=None, away=True):
         sol = real_solve(self, z0, held)
@@ -278,15 +281,13 @@ def test_failures_say_why(clean_maps, monkeypatch):
         return eqx.tree_at(lambda s: (s.code, s.residuals), sol, (jnp.asarray(1), residuals))
 
     with monkeypatch.context() as patch:
-        patch.setattr(fitting._Problem, "solve", solve_spending_the_budget)
+        patch.setattr(_Problem, "solve", solve_spending_the_budget)
         with pytest.raises(FitError, match="no convergence within 200 .* raise fit_steps"):
             fit_return_map(data, WATER, ("eps", "Vt"), profiles=())
     # ... but at the optimum, where only the step test failed (it cannot pass below the
     # simulator's resolution), the fit stands, and says so
     with monkeypatch.context() as patch:
-        patch.setattr(
-            fitting._Problem, "solve", lambda *a, **k: solve_spending_the_budget(*a, away=False)
-        )
+        patch.setattr(_Problem, "solve", lambda *a, **k: solve_spending_the_budget(*a, away=False))
         fit = fit_return_map(data, WATER, ("eps", "Vt"), profiles=())
         assert fit.converged and "chi^2 stationary after" in fit.message
     with pytest.raises(ValueError, match="not finite"):
@@ -392,8 +393,8 @@ def test_gauss_newton_gain_is_the_decrease_of_a_full_step():
     r = rng.normal(size=12)
     step = np.linalg.lstsq(J, r, rcond=None)[0]
     decrease = np.sum(r**2) - np.sum((r - J @ step) ** 2)
-    assert fitting._gauss_newton_gain(J, r) == pytest.approx(decrease, rel=1e-10)
+    assert _gauss_newton_gain(J, r) == pytest.approx(decrease, rel=1e-10)
     J_rank_2 = np.column_stack([J[:, 0], J[:, 0], J[:, 2]])  # a direction the data miss
     step = np.linalg.lstsq(J_rank_2, r, rcond=None)[0]
     decrease = np.sum(r**2) - np.sum((r - J_rank_2 @ step) ** 2)
-    assert fitting._gauss_newton_gain(J_rank_2, r) == pytest.approx(decrease, rel=1e-10)
+    assert _gauss_newton_gain(J_rank_2, r) == pytest.approx(decrease, rel=1e-10)

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim._solver.integrator import integrate_to_event, rk_step
+from impactsim._solver.dopri8 import rk_step
+from impactsim._solver.integrator import integrate_to_event
 
 
 def _oscillator(y, omega):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import impactsim as im
-from impactsim._model import machine, phases
+from impactsim._model import clocks, laws, machine_field, phases
 from impactsim._model.impact import SEGMENT_PHASES, _impact_floats, impact_with_segments
 
 CLAMPED = (phases.APPROACH, phases.CONTACT_CLAMPED, phases.COAST, phases.WITHDRAWAL)
@@ -34,25 +34,25 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
     conditions are those of the phase (its law, clock and events), to rounding."""
     params = im.Params(h_film=20e-6, eta=0.05, clamp=clamp)
     phase = CLAMPED[number] if clamp or number != 1 else phases.CONTACT_UNCLAMPED
-    coef = phases.Coefficients.from_params(params)
+    coef = laws.Coefficients.from_params(params)
     L, V, v_floor = jnp.asarray(3e-6), jnp.asarray(0.4), jnp.asarray(1e-6)
-    scales = phases.Scales.of(L, V, coef.ms)
-    switches = machine._switches(jnp.asarray(number), L, V, coef, clamp)
+    scales = clocks.Scales.of(L, V, coef.ms)
+    switches = machine_field._switches(jnp.asarray(number), L, V, coef, clamp)
     reference = phases.scaled_field(phase.law, phase.clock)
     rng = np.random.default_rng(number)
     for y in _states(rng, 50, in_contact=number in (1, 2)):
         y = jnp.asarray(y)
         expected = reference(y if phase.clock is not None else y[:6], (coef, scales))
-        got = machine._field(y, (switches, coef))
+        got = machine_field._field(y, (switches, coef))
         if phase.clock is None:  # the machine carries the time as a seventh component
             assert float(got[6]) == 1.0
             got = got[:6]
         np.testing.assert_allclose(
             got, expected, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(expected)))
         )
-        conditions = machine._conditions(y, (switches, coef), v_floor)
+        conditions = machine_field._conditions(y, (switches, coef), v_floor)
         # the contact's only floor is `at_rest`'s, REST_FLOOR of its speed unit
-        floor = phases.REST_FLOOR * V if number == 1 else v_floor
+        floor = conditions.REST_FLOOR * V if number == 1 else v_floor
         for i, (condition, up) in enumerate(zip(phase.conditions, phase.directions)):
             value = condition(y[0] * L, y[1] * V, coef, floor)
             assert float(conditions[i]) == pytest.approx(float(value), rel=1e-14, abs=1e-20)

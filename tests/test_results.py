@@ -9,8 +9,9 @@ import pytest
 import impactsim as im
 from impactsim._compile import aot
 from impactsim._core.results import RESULTS, SimulationError, check_result, from_code, message_of
-from impactsim._inference import fitting
-from impactsim._sweep import sweeps
+from impactsim._inference.least_squares import _solve_jit
+from impactsim._inference.problem import _build_problem, _residuals
+from impactsim._sweep import blocks, sweeps
 
 P = im.Params()
 # a 0.3 mm grain creeping through 45 um of a viscous film: 4857 steps (test_ledger)
@@ -34,14 +35,14 @@ def test_no_host_callback_in_impact_drop_fit_and_sweep_programs():
     _no_callback(jax.jit(lambda H: im.drop(P, H, 2)).lower(0.02))
     E = np.array([8e-7, 6e-7, 4e-7])
     data = im.ReturnMap(E_n=E, E_next=0.6 * E)
-    problem = fitting._build_problem(data, P, ("eps",), None, None, 1e-10, 1e-10, 16384, 1e-8, 200)
+    problem = _build_problem(data, P, ("eps",), None, None, 1e-10, 1e-10, 16384, 1e-8, 200)
     arrays, _ = problem.arrays()
     args = (arrays, problem.statics, problem.opts, problem.driven)
     z0 = jnp.asarray(problem.z_start({"eps": 0.8}))
-    _no_callback(fitting._solve_jit.lower(fitting._residuals, z0, args, 1e-8, 200))
+    _no_callback(_solve_jit.lower(_residuals, z0, args, 1e-8, 200))
     spec = sweeps.make_spec(P, {"v_in": [0.3, 0.6]}, outputs=("v_out",))
     key = (spec.mode, ("v_in",), spec.options, spec.outputs, 8, 1e-10, 1e-10, 16384)
-    program, _ = sweeps._program(key, 2, tuple(jax.devices()[:1]))
+    program, _ = blocks._program(key, 2, tuple(jax.devices()[:1]))
     _no_callback(program.lower({k: np.float64(v) for k, v in spec.base}, {"v_in": np.ones(2)}))
 
 

@@ -12,8 +12,9 @@ import pytest
 import impactsim as im
 from impactsim._model import phases
 from impactsim._model.impact import V_FLOOR, impact_with_segments
+from impactsim._model.laws import Coefficients
 from impactsim._model.machine import may_creep
-from impactsim._model.phases import Coefficients, creep_stiffness
+from impactsim._model.phases import creep_stiffness
 from impactsim._solver.stiff import extrapolated_step, integrate_to_event_stiff
 
 from reference import impact_reference

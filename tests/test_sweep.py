@@ -22,7 +22,7 @@ import pytest
 
 import impactsim as im
 from impactsim._model.impact import CHANNELS
-from impactsim._sweep import sweeps as sweep_module
+from impactsim._sweep import blocks as sweep_module
 from impactsim._sweep.sweeps import make_spec, sweep
 
 xr = pytest.importorskip("xarray")
@@ -179,7 +179,8 @@ FORCED_DEVICES = """
 import json, sys
 import numpy as np, jax
 import impactsim as im
-from impactsim._sweep.sweeps import _local_devices, sweep
+from impactsim._sweep.blocks import _local_devices
+from impactsim._sweep.sweeps import sweep
 assert len(_local_devices(0)) == 4
 ds = sweep(im.Params(), {"Vt": np.array(VOLUMES), "v_in": np.linspace(0.03, 1.5, 128)},
            chunk=128, progress=False)
@@ -211,7 +212,7 @@ def _slow_blocks():
     cache takes milliseconds, and the kill below needs blocks still in flight)."""
     import time
 
-    import impactsim._sweep.sweeps as module
+    import impactsim._sweep.blocks as module
 
     original = module.compute_block
 

@@ -13,12 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from impactsim._experiment.acoustic import from_bounce_times
 from impactsim._experiment.flight import drag_rate, fall, phi1, phi2, rise, stokes_path
 from impactsim._experiment.tracking import (
     FlightFit,
     apex_energies,
     fit_flights,
-    from_bounce_times,
     noise_estimate,
 )
 from impactsim._model.params import Params

@@ -11,7 +11,7 @@ import impactsim as im
 from impactsim._experiment.drop import drop_program, prepare_drop
 from impactsim._experiment.trajectory import SEGMENTS, _sample, trajectory
 from impactsim._model.impact import SEGMENT_PHASES
-from impactsim._model.phases import Coefficients
+from impactsim._model.laws import Coefficients
 
 BOUNCES = 12
 FILM = im.Params(h_film=2e-5)  # a 20 um film: the impact has all four phases

@@ -18,8 +18,9 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._core.results import RESULTS, check_result, fail_where
+from .._model.laws import Coefficients
 from .._model.params import Params
-from .._model.phases import FALL, RISE, Coefficients, run_phase
+from .._model.phases import FALL, RISE, run_phase
 from .._solver.autodiff import jacobian_jvp
 
 Scalar = Float[Array, "*batch"]

@@ -7,7 +7,8 @@ Two ways to measure the apex energies E_n = m g s_apex of a bouncing grain:
   margin); each flight is fitted with the drag-aware ballistic model about its apex,
   s(t) = h - g tau^2 phi2(k tau), tau = t - t_a (exact for Stokes drag); the apex energy is
   m g h, with a standard error from the pooled residual noise of the whole record.
-- `from_bounce_times`: the acoustic method, from the instants of successive impacts.
+- `from_bounce_times` (`acoustic`): the acoustic method, from the instants of successive
+  impacts.
 
 This is host code (numpy): records have a different number of frames per flight, so the
 fits run eagerly, flight by flight, in float64.
@@ -21,9 +22,9 @@ import warnings
 
 import numpy as np
 
-from .._model.forces import schiller_naumann_factor
 from .._model.params import Params
-from .flight import drag_rate, phi1, phi2, stokes_apex_height
+from .apex_fit import _fit_one, _model
+from .checks import _check_finite, _check_params, _check_times, _scalar
 
 MIN_FRAMES = 3  # two parameters per flight, and at least one degree of freedom left
 MARGIN_FLOOR = 1e-6  # [m], the smallest default margin above s_c
@@ -31,60 +32,9 @@ MARGIN_NOISE_FACTOR = 3.0  # default margin: this many noise standard deviations
 RELEASE_CHI2 = 9.0  # the held model is kept unless the apex model beats it by 3 sigma
 _MAD_TO_SIGMA = 1.482602218505602  # 1 / Phi^-1(3/4): MAD -> sigma for a Gaussian
 _THIRD_DIFFERENCE_GAIN = math.sqrt(20.0)  # std of (1, -3, 3, -1) applied to white noise
-_RTOL = 1e-12
-_LOCAL = 1e-6  # Gauss-Newton steps below this (relative) are taken in full
-_MAX_ITERATIONS = 100
-_MAX_DRAG_ROUNDS = 10
 
 
 # --- input checks ----------------------------------------------------------------------
-
-
-def _scalar(params: Params, name: str) -> float:
-    value = np.asarray(getattr(params, name), dtype=np.float64)
-    if value.ndim != 0:
-        raise ValueError(
-            f"tracking needs scalar Params (one grain), but Params.{name} has shape {value.shape}"
-        )
-    return float(value)
-
-
-def _check_params(params: Params, who: str) -> tuple[float, float, float, float]:
-    """(m, g, s_c, k) of a scalar sphere-on-plate `Params` with gravity."""
-    if not isinstance(params, Params):
-        raise TypeError(f"{who}: params must be impactsim.Params, got {type(params).__name__}")
-    if params.geometry != "sphere-plate":
-        raise ValueError(
-            f"{who}: needs geometry='sphere-plate' (a grain bouncing on a plate under gravity), "
-            f"got {params.geometry!r}"
-        )
-    for name in ("R", "rho", "g", "eta_air", "rho_air", "Vt", "theta"):
-        _scalar(params, name)
-    g = float(params.g)
-    if g <= 0:
-        raise ValueError(f"{who}: needs gravity, Params.g = {g!r} m/s^2 must be > 0")
-    # above the rupture gap and above the film, nothing but gravity and air moves the grain
-    near_plate = max(float(params.s_c), float(params.h_film))
-    return float(params.m), g, near_plate, float(drag_rate(params))
-
-
-def _check_finite(a, name: str) -> None:
-    bad = np.flatnonzero(~np.isfinite(a))
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(f"{name}[{i}] = {float(a[i])!r} is not finite")
-
-
-def _check_times(t, name: str) -> None:
-    """Finite and strictly increasing, or a ValueError naming the first bad index."""
-    _check_finite(t, name)
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"{name} must be strictly increasing, but {name}[{i + 1}] = {t[i + 1]!r} s "
-            f"<= {name}[{i}] = {t[i]!r} s"
-        )
 
 
 def check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
@@ -153,111 +103,6 @@ def _noise(s, s_c):
         return 0.0
     d3 = np.concatenate(pieces)
     return float(_MAD_TO_SIGMA * np.median(np.abs(d3)) / _THIRD_DIFFERENCE_GAIN)
-
-
-# --- the flight models -------------------------------------------------------------------
-
-
-def _model(t, h, t_a, g, k, held):
-    """Gap and d(gap)/d(t_a) of the flight with apex (or release) (h, t_a)."""
-    tau = t - t_a
-    x = k * tau
-    drop = g * tau**2 * phi2(x, np)
-    slope = g * tau * phi1(x, np)  # the fall speed; d model / d t_a = +slope
-    if held:
-        free = tau > 0
-        drop = np.where(free, drop, 0.0)
-        slope = np.where(free, slope, 0.0)
-    return h - drop, slope
-
-
-def _rss(t, s, p, g, k, held):
-    model, _ = _model(t, p[0], p[1], g, k, held)
-    return float(np.sum((s - model) ** 2))
-
-
-def _gauss_newton(t, s, p0, g, k, held):
-    """Least-squares (h, t_a) by Gauss-Newton. Returns (p, converged).
-
-    Far from the optimum a step that does not lower the residual sum is halved; close to it
-    (steps below 1e-6 relative) full steps are taken, since there the residual sum changes
-    by less than its rounding. Converged: a step below 1e-12 relative (h; t_a relative to
-    the flight's time span).
-    """
-    p = np.array(p0, dtype=np.float64)
-    scale = np.array([max(abs(p[0]), 1e-300), max(t[-1] - t[0], 1e-300)])
-    rss = _rss(t, s, p, g, k, held)
-    for _ in range(_MAX_ITERATIONS):
-        model, slope = _model(t, p[0], p[1], g, k, held)
-        J = np.stack([np.ones_like(t), slope], axis=1)
-        step = np.linalg.lstsq(J, s - model, rcond=None)[0]
-        size = float(np.max(np.abs(step) / scale))
-        if size <= _RTOL:
-            return p + step, True
-        lam = 1.0
-        trial = p + step
-        trial_rss = _rss(t, s, trial, g, k, held)
-        while size > _LOCAL and trial_rss > rss and lam > 1e-6:
-            lam *= 0.5
-            trial = p + lam * step
-            trial_rss = _rss(t, s, trial, g, k, held)
-        if size > _LOCAL and trial_rss > rss:
-            return p, False  # no descent along the Gauss-Newton direction
-        p, rss = trial, trial_rss
-    return p, False
-
-
-def _parabola_start(t, s):
-    """(h, t_a) from the vertex of a least-squares parabola (the apex model's start)."""
-    centre = 0.5 * (t[0] + t[-1])
-    a, b, c = np.polyfit(t - centre, s, 2)
-    if a < 0:
-        return c - b * b / (4 * a), centre - b / (2 * a)
-    i = int(np.argmax(s))
-    return s[i], t[i]
-
-
-def _release_start(t, s, g, k):
-    """(h, t_a) for the held-then-released model: the best release time on a grid.
-
-    For a fixed release time the model is linear in h, so h and the residual follow in
-    closed form; the grid spans releases from a record's length before its first frame to
-    its last frame.
-    """
-    span = t[-1] - t[0]
-    t_a = np.linspace(t[0] - span, t[-1], 129)
-    tau = np.maximum(t[:, None] - t_a[None, :], 0.0)
-    drop = g * tau**2 * phi2(k * tau, np)
-    lifted = s[:, None] + drop
-    h = lifted.mean(axis=0)
-    rss = np.sum((lifted - h) ** 2, axis=0)
-    i = int(np.argmin(rss))
-    return h[i], t_a[i]
-
-
-def _k_eff(params, k, t, p, g, held):
-    """Effective linear drag rate: Stokes, or Stokes times Schiller-Naumann at the RMS speed."""
-    if params.drag == "stokes":
-        return k
-    _, slope = _model(t, p[0], p[1], g, k, held)
-    if held:
-        slope = slope[t > p[1]]
-    v_rms = float(np.sqrt(np.mean(slope**2))) if slope.size else 0.0
-    factor = schiller_naumann_factor(v_rms, params.eta_air, params.R, params.rho_air)
-    return k * float(factor)
-
-
-def _fit_one(params, t, s, g, k, held):
-    """Fit one flight. Returns (p, rss, k_eff, converged)."""
-    p = np.array(_release_start(t, s, g, k) if held else _parabola_start(t, s))
-    k_eff = _k_eff(params, k, t, p, g, held)
-    for _ in range(_MAX_DRAG_ROUNDS):
-        p, converged = _gauss_newton(t, s, p, g, k_eff, held)
-        k_new = _k_eff(params, k, t, p, g, held)
-        if abs(k_new - k_eff) <= 1e-10 * max(k_eff, 1e-300):
-            break
-        k_eff = k_new
-    return p, _rss(t, s, p, g, k_eff, held), k_eff, converged
 
 
 # --- the public fits ---------------------------------------------------------------------
@@ -451,73 +296,6 @@ def apex_energies(
     E = np.array([f.E for f in fits], dtype=np.float64)
     sigma = np.array([f.sigma_E for f in fits], dtype=np.float64)
     return E, sigma
-
-
-def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray:
-    """Apex energies from the instants of successive impacts (the acoustic method).
-
-    Each interval T_n = times[n + 1] - times[n] is taken as one free flight from the plate
-    up to an apex and back down to the plate. Without drag the launch speed is v_n = g T_n / 2
-    and E_n = m g h_n = m g^2 T_n^2 / 8. With Stokes drag the flight that leaves s = 0 at
-    speed v and returns at time T has v T phi1(k T) = g T^2 phi2(k T), so
-    v = g T phi2(k T) / phi1(k T) in closed form (the same as solving
-    t_rise(v) + t_fall(h(v)) = T), and h = `impactsim.flight.rise(params, v).height`.
-    With `drag="schiller-naumann"` params the rate is linearised as in `fit_flights`:
-    k_eff = k times the Schiller-Naumann factor at the flight's RMS speed v / sqrt(3),
-    iterated to a fixed point (first order).
-
-    Drag enters only at second order: it shortens the rise by as much as it lengthens the
-    fall, to first order, and a flight of apex h lasts 2 t0 (1 + (k t0)^2 / 36),
-    t0 = sqrt(2 h / g). So for the same interval the apex with drag is lower than the
-    drag-free one, by k^2 T^2 / 72 relative (2e-7 for a 1 mm bead's 0.12 s flight).
-
-    This books the impact as flight. A dry impact lasts microseconds, and the interval
-    comes out long by that much: E high by 2 t_impact / T. A wet grain leaves the contact
-    faster than the free flight of the same apex would pass s = 0 (the bridge and the liquid
-    slow it down to v_out by s_c), so it crosses the bridge range sooner, the interval is
-    short and E comes out low: -0.07%, -0.4% and -8% for the paper drop's three bounces
-    (apexes of 11, 5 and 1 mm; `tests/test_trajectory.py`). The error grows as the bounces
-    get lower. The fall ends at s = 0 and is free all the way (no bridge on the approach); a
-    film (`h_film` > 0) would add a lubricated approach, neglected as well.
-
-    **Arguments:**
-
-    - `times`: impact instants [s], 1-D, at least 2, finite, strictly increasing.
-    - `params`: a scalar `Params`, geometry `"sphere-plate"`, g > 0 (its m, g and drag).
-    - `drag`: include air drag (`True`) or use the drag-free formula (`False`).
-
-    **Returns:** `E`, the apex energies of the `len(times) - 1` flights [J], float64 numpy.
-    """
-    m, g, _, k = _check_params(params, "from_bounce_times")
-    times = np.asarray(times, dtype=np.float64)
-    if times.ndim != 1:
-        raise ValueError(f"times must be 1-D, got shape {times.shape}")
-    if len(times) < 2:
-        raise ValueError(f"times needs at least 2 impacts (one flight), got {len(times)}")
-    _check_times(times, "times")
-    T = np.diff(times)
-    if not drag or k == 0.0:
-        return m * g**2 * T**2 / 8.0
-
-    def launch_speed(k_eff):
-        x = k_eff * T
-        return g * T * phi2(x, np) / phi1(x, np)
-
-    if params.drag == "stokes":
-        return m * g * stokes_apex_height(k, g, launch_speed(k), np)
-
-    k_eff = np.full_like(T, k)
-    for _ in range(50):
-        v = launch_speed(k_eff)
-        factor = np.asarray(
-            schiller_naumann_factor(v / math.sqrt(3.0), params.eta_air, params.R, params.rho_air)
-        )
-        k_new = k * factor
-        done = np.max(np.abs(k_new - k_eff) / k_new) <= 1e-13
-        k_eff = k_new
-        if done:
-            break
-    return m * g * stokes_apex_height(k_eff, g, launch_speed(k_eff), np)
 
 
 def read_track_csv(path) -> tuple[np.ndarray, np.ndarray]:

@@ -15,9 +15,11 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._core.results import check_result
+from .._model.clocks import Scales
 from .._model.impact import SEGMENT_PHASES
+from .._model.laws import Coefficients, flight_law
 from .._model.params import Params
-from .._model.phases import Coefficients, Scales, flight_law, scaled_field
+from .._model.phases import scaled_field
 from .drop import DropResult, drop_program, prepare_drop
 from .flight import _check_method, fall, stokes_path
 

@@ -29,20 +29,11 @@ from .._experiment.flight import stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
-from .fitting import (
-    DEFAULT_FREE,
-    ENTRY_BUCKET,
-    FIELDS,
-    FitResult,
-    _as_prior,
-    _finish,
-    _natural,
-    _solve,
-    _upper,
-    driven_fields,
-    residual_noise,
-    to_unconstrained,
-)
+from .coordinates import FIELDS, _as_prior, _natural, _upper, to_unconstrained
+from .fit_result import FitResult, _finish
+from .fitting import DEFAULT_FREE
+from .least_squares import _solve, residual_noise
+from .problem import ENTRY_BUCKET, driven_fields
 
 FRAME_BUCKET = 64  # fitted frames are padded to a multiple of this (one compilation)
 NUISANCE = ("H0", "t0")
@@ -101,7 +92,7 @@ def _track_residuals(z, args):
         return jnp.where(entry >= 0, natural[jnp.maximum(entry, 0)], base)
 
     # fields no entry drives stay constants: the simulator's Jacobian skips them
-    # (`fitting._point_fields`)
+    # (`problem._point_fields`)
     fields = {
         name: pick(arrays.entry_of[f], arrays.base[f]) if name in driven else arrays.base[f]
         for f, name in enumerate(FIELDS)

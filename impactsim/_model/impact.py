@@ -31,6 +31,8 @@ from .._core.results import (
 )
 from .._solver.autodiff import jacobian_jvp
 from . import forces
+from .conditions import REST_FLOOR
+from .laws import Coefficients
 from .machine import ledger, may_creep, run_machine
 from .params import Params
 from .phases import (
@@ -38,9 +40,7 @@ from .phases import (
     COAST,
     CONTACT_CLAMPED,
     CONTACT_UNCLAMPED,
-    REST_FLOOR,
     WITHDRAWAL,
-    Coefficients,
     PhaseEnd,
     run_phase,
 )
@@ -177,7 +177,7 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps,
         coef,
         overlap_unit,
         speed_touch,
-        REST_FLOOR * speed_touch,  # the contact's only floor is `phases.at_rest`'s
+        REST_FLOOR * speed_touch,  # the contact's only floor is `conditions.at_rest`'s
         caught_in_film | masked,
         **opts,
     )

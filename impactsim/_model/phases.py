@@ -9,8 +9,6 @@ phase ends exactly on its event surface.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
@@ -18,154 +16,29 @@ from jaxtyping import Array, Bool, Float, Int
 from .._core.results import RESULTS
 from .._solver.integrator import integrate_to_event
 from .._solver.stiff import integrate_to_event_stiff
-from . import forces
-from .params import Params
+from .clocks import GapClock, QuarticClock, Scales
+from .conditions import (
+    EventCondition,
+    at_rest,
+    clamp_release,
+    downward_speed_above_floor,
+    gap,
+    gap_to_rupture,
+    speed,
+    speed_above_floor,
+)
+from .laws import (
+    Coefficients,
+    ForceLaw,
+    approach_law,
+    coast_law,
+    contact_law,
+    creep_law,
+    flight_law,
+    withdrawal_law,
+)
 
 Scalar = Float[Array, ""]
-
-
-class Coefficients(eqx.Module):
-    """Everything the force laws of one impact need, computed once per impact."""
-
-    ms: Scalar
-    weight: Scalar  # m g acting on the gap (0 for two spheres)
-    k: Scalar
-    c_damp: Scalar  # alpha sqrt(ms k)
-    F0: Scalar  # bridge force at contact (0 when dry)
-    Rb: Scalar
-    Vw: Scalar
-    s_c: Scalar
-    eta: Scalar
-    Rs: Scalar
-    delta: Scalar
-    R: Scalar
-    eta_air: Scalar
-    rho_air: Scalar
-    drag: str = eqx.field(static=True)
-
-    @classmethod
-    def from_params(cls, params: Params) -> Coefficients:
-        bridge = params.Vt > 0
-        return cls(
-            ms=params.ms,
-            weight=params.m * params.g_eff,
-            k=params.k,
-            c_damp=params.alpha * jnp.sqrt(params.ms * params.k),
-            F0=jnp.where(bridge, params.F0, 0.0),
-            Rb=params.Rb,
-            Vw=jnp.where(bridge, params.Vw, 1.0),  # dummy volume keeps S finite when dry
-            s_c=params.s_c,
-            eta=params.eta,
-            Rs=params.Rs,
-            delta=params.delta,
-            R=params.R,
-            eta_air=params.eta_air_eff,
-            rho_air=params.rho_air,
-            drag=params.drag,
-        )
-
-    @classmethod
-    def for_flight(cls, params: Params) -> Coefficients:
-        """Gravity and air only (a free flight): the contact and liquid terms are zero."""
-        zero = jnp.zeros_like(params.R)
-        return cls(
-            ms=params.ms,
-            weight=params.m * params.g_eff,
-            k=zero,
-            c_damp=zero,
-            F0=zero,
-            Rb=params.Rb,
-            Vw=zero + 1.0,
-            s_c=zero,
-            eta=zero,
-            Rs=params.Rs,
-            delta=zero + 1.0,
-            R=params.R,
-            eta_air=params.eta_air_eff,
-            rho_air=params.rho_air,
-            drag=params.drag,
-        )
-
-    def air(self, v):
-        return forces.air_drag(v, self.eta_air, self.R, self.rho_air, self.drag)
-
-    def lubrication(self, s, v):
-        return forces.lubrication_force(s, v, self.eta, self.Rs, self.delta)
-
-
-# A force law maps (s, v, coefficients) to (total force, dissipated power per channel).
-ForceLaw = Callable[[Scalar, Scalar, Coefficients], tuple[Scalar, Float[Array, "4"]]]
-
-
-def approach_law(s, v, c: Coefficients):
-    """No bridge yet: lubrication in the film, gravity, air."""
-    f_visc, f_air = c.lubrication(s, v), c.air(v)
-    power = jnp.stack([0.0 * v, 0.0 * v, -f_visc * v, -f_air * v])
-    return f_visc + f_air - c.weight, power
-
-
-def creep_law(s, v, c: Coefficients):
-    """`approach_law` continued smoothly a little past touch (to s = -delta / 2).
-
-    For the stiff integrator, whose steps are long: the step that crosses touch samples
-    the field beyond it, and the kink of `lubrication` at s = 0 would spoil that step (an
-    extrapolation assumes a smooth field). Identical for s >= 0.
-    """
-    film = jnp.maximum(s + c.delta, 0.5 * c.delta)
-    f_visc, f_air = -6.0 * jnp.pi * c.eta * c.Rs**2 * v / film, c.air(v)
-    power = jnp.stack([0.0 * v, 0.0 * v, -f_visc * v, -f_air * v])
-    return f_visc + f_air - c.weight, power
-
-
-def contact_law(s, v, c: Coefficients):
-    """Solid contact: Hertz + dashpot, the bridge's constant pull -F0, gravity, air."""
-    xi = jnp.maximum(-s, 0.0)
-    f_el = forces.hertz_force(xi, c.k)
-    f_damp = forces.contact_damping_force(xi, -v, c.c_damp)
-    f_cap, f_air = -c.F0, c.air(v)
-    power = jnp.stack([-f_damp * v, -f_cap * v, 0.0 * v, -f_air * v])
-    return f_el + f_damp + f_cap + f_air - c.weight, power
-
-
-def coast_law(s, v, c: Coefficients):
-    """After the clamp released: still in overlap, no contact force, the bridge pulls -F0."""
-    f_cap, f_air = -c.F0, c.air(v)
-    power = jnp.stack([0.0 * v, -f_cap * v, 0.0 * v, -f_air * v])
-    return f_cap + f_air - c.weight, power
-
-
-def withdrawal_law(s, v, c: Coefficients):
-    """Bridge stretched over the gap: Willett's capillary force, lubrication, gravity, air."""
-    f_cap = forces.capillary_force(s, c.F0, c.Rb, c.Vw)
-    f_visc, f_air = c.lubrication(s, v), c.air(v)
-    power = jnp.stack([0.0 * v, -f_cap * v, -f_visc * v, -f_air * v])
-    return f_cap + f_visc + f_air - c.weight, power
-
-
-def flight_law(s, v, c: Coefficients):
-    """Free flight between impacts: gravity and air (the bridge has ruptured)."""
-    f_air = c.air(v)
-    return f_air - c.weight, jnp.stack([0.0 * v, 0.0 * v, 0.0 * v, -f_air * v])
-
-
-class Scales(eqx.Module):
-    """Units of one phase: length L, speed V (time L / V, energy ms V^2).
-
-    `accel` and `power` turn a force and a power into scaled rates (multiplications only:
-    these run 13 times a step).
-    """
-
-    L: Scalar
-    V: Scalar
-    E: Scalar
-    accel: Scalar
-    power: Scalar
-
-    @classmethod
-    def of(cls, L, V, ms):
-        E = ms * V**2
-        time_unit = L / V
-        return cls(L=L, V=V, E=E, accel=time_unit / (V * ms), power=time_unit / E)
 
 
 class PhaseEnd(eqx.Module):
@@ -178,55 +51,6 @@ class PhaseEnd(eqx.Module):
     fired: tuple[Bool[Array, ""], ...]  # which event ended it, in the order given
     num_steps: Int[Array, ""]
     result: RESULTS  # successful: an event (or the skip flag) ended it, not t1 or max_steps
-
-
-# An event condition maps (s, v, coefficients, scales) to a float whose zero is the event.
-EventCondition = Callable[[Scalar, Scalar, Coefficients, Scalar], Scalar]
-
-
-class QuarticClock(eqx.Module):
-    """Integrate in sigma with t = sigma^4 / (c + sigma^3) (scaled time).
-
-    Why: the contact damping grows like xi^(1/4) ~ t^(1/4) from touch, so the contact
-    solution is a series in t^(1/4). In t it is singular (the controller starts with tiny
-    steps and needs ~20 extra); in sigma it is smooth, since t ~ sigma^4 / c near touch.
-    Later t ~ sigma, so the rest of the contact is not compressed into a short sigma range
-    (t = sigma^4 took ~15% more steps, and more near eps = 1; of c = 0.1, 0.3 and 1, c = 1
-    took the fewest on the benchmark batch).
-
-    The extra state component is sigma itself.
-    """
-
-    c: float = eqx.field(static=True, default=1.0)
-
-    def time(self, sigma, extra):
-        return sigma**4 / (self.c + sigma**3)
-
-    def rates(self, y, args):
-        """(dt / d sigma, d extra / d sigma)."""
-        cube = y[-1] ** 3
-        return cube * (4 * self.c + cube) / (self.c + cube) ** 2, 1.0
-
-
-class GapClock(eqx.Module):
-    """Integrate in tau with dt / d tau = (s + delta) / L (a Sundman transformation).
-
-    Why: lubrication, -6 pi eta Rs^2 v / (s + delta), has no scale but the distance to
-    the plate, so in t the solution is self-similar in s + delta and the controller can
-    only grow the step by a constant factor (~25 steps from s ~ delta to s_c). In tau one
-    step covers a fixed fraction of s + delta. Unlike the gap itself as independent
-    variable, this stays regular where the grain turns (v = 0).
-
-    The extra state component is the scaled time t.
-    """
-
-    def time(self, tau, extra):
-        return extra
-
-    def rates(self, y, args):
-        coef, scales = args[0], args[1]
-        rate = jnp.maximum(y[0], 0.0) + coef.delta / scales.L
-        return rate, rate
 
 
 class Phase(eqx.Module):
@@ -414,89 +238,6 @@ def creeps(coef: Coefficients, h_film, v_floor: Scalar) -> Bool[Array, ""]:
     """Does the approach go to the stiff integrator (a film, `creep_stiffness` above
     `CREEP_STIFFNESS`)?"""
     return (h_film > 0) & (creep_stiffness(coef, v_floor) > CREEP_STIFFNESS)
-
-
-# --- event conditions (zero on the event surface) -----------------------------------------
-
-
-def gap(s, v, c, floor):
-    return s
-
-
-def gap_to_rupture(s, v, c, floor):
-    return s - c.s_c
-
-
-def speed(s, v, c, floor):
-    return v
-
-
-def speed_above_floor(s, v, c, floor):
-    return v - floor
-
-
-def downward_speed_above_floor(s, v, c, floor):
-    return -v - floor
-
-
-# `at_rest`: its speed floor over the contact's speed (the touch speed, or the speed the pull
-# gives, whichever is larger). The settling is exponential, so its end is as exact in time
-# as the speed there is in relative terms, and the solver resolves that speed to rtol of
-# the contact's largest: at 1e-6 the capture time was good to only 1e-4 of the settling
-# time (t_end 1e-4 off scipy's in a random draw), at 1e-4 to 1e-6. What the grain has
-# left at capture, ~1e-8 of the contact's kinetic energy, stays in E_out.
-REST_FLOOR = 1e-4
-
-
-def at_rest(s, v, c, floor):
-    """Caught at rest in the overlap: slower than the floor, with an acceleration below
-    the floor times the contact's natural frequency at its resting overlap (so within the
-    floor of rest in speed and in force; either alone is not: the force passes zero at
-    full speed where the clamp lets go, the speed at the turn of a rebound).
-
-    `floor`: REST_FLOOR times the touch speed (the contact is handed this floor, not the
-    capture speed of the other phases); the floor used is the larger of it and REST_FLOOR
-    times the speed the pull gives (a strong pull speeds a slow grain far beyond its touch
-    speed).
-
-    Why: an overdamped contact (alpha > 2 sqrt(3/2), eps below about 0.12) that the bridge's
-    pull or the weight holds settles into its resting overlap without the speed changing
-    sign, so `speed` alone never fires. The force term keeps it from firing at the turn of
-    a rebound (there the grain is slow, but the force is large); where it fires, the grain
-    sits within (floor / omega) of its resting overlap. Never fires without a pull.
-    """
-    held, pull, inverse_force, rest_floor = rest_scales(c, floor)
-    return jnp.where(held, slowness(s, v, c, pull, inverse_force, rest_floor), 1.0)
-
-
-def rest_scales(c: Coefficients, floor):
-    """`at_rest`'s constants in one contact: (held: is there a pull, the pull m g + F0,
-    1 / (ms omega), the floor)."""
-    pull = c.F0 + c.weight
-    held = pull > 0
-    # at rest k xi^(3/2) = pull: xi_rest = (pull / k)^(2/3), stiffness 3/2 k xi_rest^(1/2)
-    xi_rest = (jnp.where(held, pull, 1.0) / c.k) ** (2.0 / 3.0)
-    omega = jnp.sqrt(1.5 * c.k * jnp.sqrt(xi_rest) / c.ms)
-    rest_floor = jnp.maximum(floor, REST_FLOOR * jnp.sqrt(pull * xi_rest / c.ms))
-    return held, pull, 1.0 / (c.ms * omega), rest_floor
-
-
-def slowness(s, v, c: Coefficients, pull, inverse_force, rest_floor):
-    """The larger of the speed and the force over ms omega, less the floor (`at_rest`)."""
-    # Hertz k xi^(3/2) and the dashpot c xi^(1/4) dxi/dt by square roots, not powers:
-    # the machine evaluates this at every step
-    xi = jnp.maximum(-s, 0.0)
-    touching = xi > 0
-    root = jnp.sqrt(jnp.where(touching, xi, 1.0))
-    contact = jnp.where(touching, c.k * xi * root - c.c_damp * jnp.sqrt(root) * v, 0.0)
-    force = contact - pull
-    return jnp.maximum(jnp.abs(v), jnp.abs(force) * inverse_force) - rest_floor
-
-
-def clamp_release(s, v, c, floor):
-    # (F_el + F_d) / xi^(1/4) = k xi^(5/4) - c v, continued smoothly to xi < 0
-    xi = -s
-    return c.k * xi * forces.safe_power(jnp.abs(xi), 0.25) - c.c_damp * v
 
 
 APPROACH = Phase(

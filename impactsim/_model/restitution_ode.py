@@ -14,7 +14,8 @@ from jaxtyping import Array, Float
 
 from .._core.ranges import EPS_MIN
 from .._core.results import RESULTS
-from .phases import CONTACT_CLAMPED, CONTACT_UNCLAMPED, Coefficients, run_phase
+from .laws import Coefficients
+from .phases import CONTACT_CLAMPED, CONTACT_UNCLAMPED, run_phase
 from .restitution import _DEGREE, _PIECES, alpha_closed_form
 
 EPS_TOL = 1e-12  # Newton stops once |eps(alpha) - eps| falls below this

@@ -1,0 +1,102 @@
+"""A free parameter's coordinates: its bounds, the unconstrained z the solver moves in, and
+a Gaussian prior on it.
+
+Free parameters are fitted in unconstrained coordinates z: p = exp(z) for fields bounded
+below by 0 (Vt, delta, eta, ...), p = hi sigmoid(z) for fields in (0, hi) (eps in (0, 1),
+theta in (0, pi/2)), so every trial point is physical.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._model.params import FIELD_RANGES
+
+FIELDS = tuple(FIELD_RANGES)  # every float field of Params, in declaration order
+Z_LIMIT = 30.0  # |z| bound: exp(+-30) and sigmoid(+-30) stay finite and in range
+
+
+# Fit entries that are not Params fields: a trajectory's release height (positive: log map)
+# and release time (any sign: the identity map, marked by an upper bound of nan).
+NUISANCE_UPPER = {"H0": math.inf, "t0": math.nan}
+
+
+def _upper(name: str) -> float:
+    """Upper bound of an entry: inf (log map), finite (scaled logistic), nan (identity)."""
+    if name in NUISANCE_UPPER:
+        return NUISANCE_UPPER[name]
+    hi = FIELD_RANGES[name][2]
+    return math.inf if hi is None else float(hi)
+
+
+def to_unconstrained(name: str, value: float) -> float:
+    """z for the value of field `name`: ln p, or logit(p / hi) for fields in (0, hi)."""
+    hi = _upper(name)
+    if math.isnan(hi):
+        if not math.isfinite(value):
+            raise ValueError(f"cannot fit {name} from {value!r}: the start must be finite")
+        return float(value)
+    if not (value > 0 and value < hi) and not (hi == 1.0 and value == 1.0):
+        raise ValueError(
+            f"cannot fit {name} from {value!r}: a free parameter needs a start inside "
+            f"(0, {hi:g}) (a field at 0, such as a dry Vt, cannot be freed from 0)"
+        )
+    if math.isinf(hi):
+        return math.log(value)
+    u = min(value / hi, 1 - 1e-12)
+    return math.log(u / (1 - u))
+
+
+def _natural(z, hi):
+    """p(z) for entries with upper bounds `hi` (inf: exp; finite: hi sigmoid; nan: z)."""
+    finite = jnp.isfinite(hi)
+    clipped = jnp.clip(z, -Z_LIMIT, Z_LIMIT)  # keeps exp finite and sigmoid short of hi
+    bounded = jnp.where(finite, hi, 1.0) * jax.nn.sigmoid(clipped)
+    mapped = jnp.where(finite, bounded, jnp.exp(clipped))
+    return jnp.where(jnp.isnan(hi), z, mapped)
+
+
+def _natural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        sig = 1.0 / (1.0 + np.exp(-z))
+        finite = np.isfinite(hi)
+        mapped = np.where(finite, np.where(finite, hi, 1.0) * sig, np.exp(z))
+        return np.where(np.isnan(hi), z, mapped)
+
+
+def _dnatural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """dp/dz of `_natural`."""
+    with np.errstate(over="ignore"):
+        sig = 1.0 / (1.0 + np.exp(-z))
+        finite = np.isfinite(hi)
+        mapped = np.where(finite, np.where(finite, hi, 1.0) * sig * (1 - sig), np.exp(z))
+        return np.where(np.isnan(hi), 1.0, mapped)
+
+
+@dataclasses.dataclass(frozen=True)
+class Prior:
+    """A Gaussian prior on a parameter, from an independent measurement: `mean +- sd`."""
+
+    mean: float
+    sd: float
+
+    def __post_init__(self):
+        if not (math.isfinite(self.mean) and math.isfinite(self.sd) and self.sd > 0):
+            raise ValueError(
+                f"a prior needs a finite mean and sd > 0, got {self.mean!r} +- {self.sd!r}"
+            )
+
+
+def _as_prior(value) -> Prior:
+    if isinstance(value, Prior):
+        return value
+    try:
+        mean, sd = value
+    except (TypeError, ValueError):
+        raise ValueError(f"a prior is (mean, sd), got {value!r}") from None
+    return Prior(float(mean), float(sd))

@@ -1,0 +1,121 @@
+"""The phase machine's force law and events: every phase's at once, switched by data.
+
+A member's phase number picks its coefficients (`_switches`): which terms of the force law
+are on, which clock integrates it, which events end it and in which direction. The field
+(`_field`) and the event conditions (`_conditions`) read only those, so one function serves
+every phase of every batch member.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from .clocks import Scales
+from .conditions import REST_FLOOR, clamp_release, rest_scales, slowness
+from .laws import Coefficients
+
+Scalar = Float[Array, ""]
+
+# Phase numbers, in the order of `impact.SEGMENT_PHASES`; DONE ends the machine.
+IN_APPROACH, IN_CONTACT, IN_COAST, IN_WITHDRAWAL, DONE = 0, 1, 2, 3, 4
+
+
+class _Switches(eqx.Module):
+    """The force law's and the events' coefficients in one phase of one member."""
+
+    k: Scalar  # Hertz stiffness (0 out of contact)
+    c_damp: Scalar  # dashpot (0 out of contact)
+    F0: Scalar  # the bridge's pull at contact (0 in the approach: no bridge yet)
+    willett: Bool[Array, ""]  # Willett's law over the gap (withdrawal), else -F0
+    lubrication: Scalar  # 6 pi eta Rs^2 (approach and withdrawal only)
+    inverse_bridge_length: Scalar  # 1 / (Rb sqrt(Vw)): Willett's S per metre of gap
+    inverse_L: Scalar
+    quartic: Bool[Array, ""]  # clock: QuarticClock (contact)
+    gap_clock: Bool[Array, ""]  # clock: GapClock (approach, withdrawal); else time
+    clamp_event: Bool[Array, ""]  # first event: the clamp's release, else the gap
+    s_offset: Scalar  # the first event's gap (s_c for rupture, else 0)
+    up: Bool[Array, ""]  # the first event fires upwards
+    speed_sign: Scalar  # second event: speed_sign v - floor_weight v_floor = 0
+    floor_weight: Scalar
+    at_rest: Bool[Array, ""]  # third event: `conditions.at_rest` (contact, with a pull)
+    rest_pull: Scalar  # `conditions.rest_scales`, once per round
+    rest_inverse_force: Scalar
+    rest_floor: Scalar
+    scales: Scales
+
+
+def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
+    in_contact = phase == IN_CONTACT
+    in_gap = (phase == IN_APPROACH) | (phase == IN_WITHDRAWAL)
+    zero = jnp.zeros_like(coef.k)
+    # in contact the speed unit is the touch speed: `at_rest`'s floor is REST_FLOOR of it
+    held, pull, inverse_force, rest_floor = rest_scales(coef, REST_FLOOR * V)
+    return _Switches(
+        k=jnp.where(in_contact, coef.k, zero),
+        c_damp=jnp.where(in_contact, coef.c_damp, zero),
+        F0=jnp.where(phase == IN_APPROACH, zero, coef.F0),
+        willett=phase == IN_WITHDRAWAL,
+        lubrication=jnp.where(in_gap, 6.0 * jnp.pi * coef.eta * coef.Rs**2, zero),
+        inverse_bridge_length=1.0 / (coef.Rb * jnp.sqrt(coef.Vw)),
+        inverse_L=1.0 / L,
+        quartic=in_contact,
+        gap_clock=in_gap,
+        clamp_event=in_contact & clamp,
+        s_offset=jnp.where(phase == IN_WITHDRAWAL, coef.s_c, zero),
+        up=(phase != IN_APPROACH) & ~(in_contact & clamp),
+        speed_sign=jnp.where(phase == IN_APPROACH, -1.0, 1.0) + zero,
+        floor_weight=jnp.where(in_gap, 1.0, 0.0) + zero,
+        at_rest=in_contact & held,
+        rest_pull=pull,
+        rest_inverse_force=inverse_force,
+        rest_floor=rest_floor,
+        scales=Scales.of(L, V, coef.ms),
+    )
+
+
+def _field(y, args):
+    """y = (s/L, v/V, losses / (ms V^2), clock's extra) in the phase's clock variable.
+
+    Every phase's force law (`laws.approach_law`, ...) and clock at once, with `sw`
+    switching the terms. Written out rather than composed from `forces`: with the terms
+    switched by data, XLA evaluates all of them in every stage, and the divisions dominate
+    (Willett's denominator, the lubrication film and the quartic clock each need one);
+    here one reciprocal serves all three. The tests hold it to the laws of `phases`.
+    """
+    sw, coef = args
+    scales = sw.scales
+    s, v = y[0] * scales.L, y[1] * scales.V
+    xi = jnp.maximum(-s, 0.0)
+    touching = xi > 0
+    root = jnp.sqrt(jnp.where(touching, xi, 1.0))
+    f_el = jnp.where(touching, sw.k * xi * root, 0.0)  # Hertz, k xi^(3/2)
+    f_damp = jnp.where(touching, sw.c_damp * jnp.sqrt(root) * -v, 0.0)  # c xi^(1/4) dxi/dt
+    gap = jnp.maximum(s, 0.0)
+    S = gap * sw.inverse_bridge_length
+    willett = jnp.where(sw.willett, 1.0 + S * (1.05 + 2.5 * S), 1.0)
+    film = gap + coef.delta
+    cube = y[6] ** 3
+    quartic = jnp.where(sw.quartic, (1.0 + cube) ** 2, 1.0)
+    inverse = 1.0 / (willett * film * quartic)
+    f_cap = -sw.F0 * film * quartic * inverse  # -F0 / willett
+    f_visc = -sw.lubrication * v * willett * quartic * inverse  # -6 pi eta Rs^2 v / film
+    f_air = coef.air(v)
+    force = f_el + f_damp + f_cap + f_visc + f_air - coef.weight
+    power = jnp.stack([-f_damp * v, -f_cap * v, -f_visc * v, -f_air * v])
+    rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
+    # dt / d(clock): QuarticClock's cube (4 + cube) / (1 + cube)^2, GapClock's film / L, 1
+    dt_quartic = cube * (4.0 + cube) * willett * film * inverse
+    dt = jnp.where(sw.quartic, dt_quartic, jnp.where(sw.gap_clock, film * sw.inverse_L, 1.0))
+    d_extra = jnp.where(sw.quartic, 1.0, dt)  # sigma itself, or the time
+    return jnp.concatenate([dt * rates, jnp.reshape(d_extra, (1,))])
+
+
+def _conditions(y, args, v_floor):
+    sw, coef = args
+    s, v = y[0] * sw.scales.L, y[1] * sw.scales.V
+    first = jnp.where(sw.clamp_event, clamp_release(s, v, coef, v_floor), s - sw.s_offset)
+    slow = slowness(s, v, coef, sw.rest_pull, sw.rest_inverse_force, sw.rest_floor)
+    rest = jnp.where(sw.at_rest, slow, 1.0)  # `conditions.at_rest`
+    return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])

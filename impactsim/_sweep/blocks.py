@@ -1,0 +1,197 @@
+"""One block of a sweep on this process's JAX devices: the compiled `jit(vmap(...))`
+program over a 1-D device mesh, the checks of a block's results, and the progress line."""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .._compile import compiler
+from .._core.results import code_of, message_of
+from .._experiment.drop import drop
+from .._model.impact import CHANNELS, impact
+from .._model.params import FIELD_RANGES, Params
+from .spec import IMPACT_SWEEP_OUTPUTS, SweepSpec
+
+# --- one block ----------------------------------------------------------------------------
+
+
+def _impact_outputs(result) -> dict:
+    losses = jnp.stack([getattr(result, f"loss_{c}") for c in CHANNELS])
+    out = {name: getattr(result, name) for name in IMPACT_SWEEP_OUTPUTS if hasattr(result, name)}
+    out["loss_total"] = result.loss_total
+    out["ledger_residual"] = result.ledger_residual
+    out["dominant"] = jnp.argmax(losses).astype(jnp.int8)
+    out["result"] = code_of(result.result).astype(jnp.int8)
+    return out
+
+
+def _drop_outputs(result) -> dict:
+    per_bounce = result.loss_per_bounce
+    losses = {f"loss_{c}": jnp.sum(per_bounce[c]) for c in CHANNELS}
+    out = dict(E=result.E, t_apex=result.t_apex, num_impacts=result.num_impacts)
+    out["captured"] = result.captured
+    out["dominant"] = jnp.argmax(jnp.stack(list(losses.values()))).astype(jnp.int8)
+    out["result"] = code_of(result.result).astype(jnp.int8)
+    return out | losses
+
+
+@functools.lru_cache(maxsize=8)
+def _program(spec_key: tuple, size: int, devices: tuple):
+    """The compiled block evaluator for one sweep definition and block size: the fixed
+    parameters are inputs, not constants, so a new value never recompiles."""
+    mode, names, options, outputs, bounces, rtol, atol, max_steps = spec_key
+    options = dict(options)
+
+    def one(base, swept):
+        fields = {**base, **{k: v for k, v in swept.items() if k in FIELD_RANGES}}
+        params = Params(**fields, **options)
+        if mode == "impact":
+            result = impact(
+                params, swept["v_in"], rtol=rtol, atol=atol, max_steps=max_steps, throw=False
+            )
+            out = _impact_outputs(result)
+        else:
+            solver = dict(rtol=rtol, atol=atol, max_steps=max_steps, throw=False)
+            result = drop(params, swept["H0"], bounces, **solver)
+            out = _drop_outputs(result)
+        return {name: out[name] for name in outputs}
+
+    mesh = Mesh(np.asarray(devices), ("points",))
+    spread = NamedSharding(mesh, PartitionSpec("points"))
+    copies = NamedSharding(mesh, PartitionSpec())
+    program = compiler.jit(jax.vmap(one, in_axes=(None, 0)), in_shardings=(copies, spread))
+    return program, spread
+
+
+def _local_devices(count: int) -> tuple:
+    devices = jax.devices()
+    if count > len(devices):
+        raise ValueError(f"devices = {count}, but only {len(devices)} JAX devices are present")
+    return tuple(devices[:count] if count else devices)
+
+
+def compute_block(spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
+    """Evaluate block `index` of a sweep on this process's JAX devices.
+
+    **Returns:**
+
+    A dict from output name to an array of the block's shape (plus the `apex` axis of
+    `E` and `t_apex`).
+    """
+    region = spec.region(index)
+    coords = [v[r] for v, r in zip(spec.values, region)]
+    mesh = np.meshgrid(*coords, indexing="ij")
+    n = mesh[0].size
+    devices = _local_devices(spec.devices)
+    size = int(np.prod(spec.block))
+    size = -(-size // len(devices)) * len(devices)  # shards of one size
+    swept = {}
+    for name, column in zip(spec.names, mesh):
+        flat = column.reshape(-1)
+        swept[name] = np.concatenate([flat, np.full(size - n, flat[-1])])  # pad: a real point
+    for name, value in spec.fixed:
+        swept[name] = np.full(size, value)
+    key = (
+        spec.mode,
+        tuple(sorted(swept)),
+        spec.options,
+        spec.outputs,
+        spec.bounces,
+        spec.rtol,
+        spec.atol,
+        spec.max_steps,
+    )
+    program, spread = _program(key, size, devices)
+    base = {k: np.float64(v) for k, v in spec.base}
+    result = program(base, {k: jax.device_put(v, spread) for k, v in swept.items()})
+    block_shape = mesh[0].shape
+    return {
+        name: np.asarray(value)[:n].reshape(block_shape + np.shape(value)[1:])
+        for name, value in result.items()
+    }
+
+
+def _point(spec: SweepSpec, index: int, where: tuple) -> dict:
+    region = spec.region(index)
+    return {
+        dim: float(grid[r][i]) for dim, grid, r, i in zip(spec.names, spec.values, region, where)
+    }
+
+
+def _check_finite(spec: SweepSpec, index: int, block: dict) -> list[tuple[dict, str]]:
+    """Nothing silently NaN: a non-finite output at a point that did not fail raises,
+    naming the point. Returns the block's failed points with their messages (a failed
+    point's outputs are meaningless, and its `result` says why)."""
+    codes = block["result"]
+    ok = codes == 0
+    for name, value in block.items():
+        if not np.issubdtype(value.dtype, np.floating):
+            continue
+        bad = ~np.isfinite(value) & ok.reshape(ok.shape + (1,) * (value.ndim - ok.ndim))
+        if bad.any():
+            where = np.unravel_index(np.flatnonzero(bad.reshape(-1))[0], value.shape)
+            raise FloatingPointError(f"sweep: {name} is not finite at {_point(spec, index, where)}")
+    return [
+        (_point(spec, index, where), message_of(codes[where])) for where in zip(*np.nonzero(~ok))
+    ]
+
+
+def _warn_failed(failed: list[tuple[dict, str]], size: int) -> None:
+    if not failed:
+        return
+    shown = "; ".join(f"{point}: {message}" for point, message in failed[:3])
+    more = f" (and {len(failed) - 3} more)" if len(failed) > 3 else ""
+    warnings.warn(
+        f"sweep: {len(failed)} of {size} points failed, see the 'result' variable "
+        f"(impactsim.RESULTS codes): {shown}{more}",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+
+
+class _Progress:
+    """A progress line on stderr: blocks, impacts per second, time left."""
+
+    def __init__(self, spec: SweepSpec, todo: int, show: bool | None):
+        self.total, self.todo, self.done = spec.num_blocks, todo, 0
+        self.points = spec.size / max(spec.num_blocks, 1)
+        self.show = (todo > 1) if show is None else bool(show)
+        self.start = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.last = -1.0
+
+    def step(self) -> None:
+        self.done += 1
+        if not self.show:
+            return
+        elapsed = time.perf_counter() - self.start
+        if self.done == 1:
+            self.first = elapsed  # the first block carries the compilation
+        if self.tty or self.done == self.todo or elapsed - self.last > 10:
+            self.last = elapsed
+            if self.done > 1:  # the rate after compilation, and the time left at that rate
+                per_block = (elapsed - self.first) / (self.done - 1)
+            else:
+                per_block = elapsed
+            rate = self.points / max(per_block, 1e-9)
+            left = (self.todo - self.done) * per_block
+            end = "\n" if self.done == self.todo or not self.tty else ""
+            speed = (
+                f"{rate:,.0f} points/s, {left:.0f} s left"
+                if self.done > 1
+                else f"the first includes compilation ({elapsed:.0f} s)"
+            )
+            print(
+                f"\rsweep: {self.done}/{self.todo} blocks ({self.total} in all), {speed}   ",
+                end=end,
+                file=sys.stderr,
+                flush=True,
+            )
