@@ -55,7 +55,10 @@ from ._model.restitution import alpha_from_eps as alpha_from_eps  # noqa: E402
 from ._model.restitution_ode import restitution_of_alpha as restitution_of_alpha  # noqa: E402
 from ._sweep.sweeps import sweep as sweep  # noqa: E402  (xarray, zarr, dask: when a sweep runs)
 
-__version__ = importlib.metadata.version("impactsim")
+try:
+    __version__ = importlib.metadata.version("impactsim")
+except importlib.metadata.PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "DropResult",

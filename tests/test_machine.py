@@ -13,6 +13,7 @@ import pytest
 
 import impactsim as im
 from impactsim._model import clocks, laws, machine_field, phases
+from impactsim._model.conditions import REST_FLOOR
 from impactsim._model.impact import SEGMENT_PHASES, _impact_floats, impact_with_segments
 
 CLAMPED = (phases.APPROACH, phases.CONTACT_CLAMPED, phases.COAST, phases.WITHDRAWAL)
@@ -52,7 +53,7 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
         )
         conditions = machine_field._conditions(y, (switches, coef), v_floor)
         # the contact's only floor is `at_rest`'s, REST_FLOOR of its speed unit
-        floor = conditions.REST_FLOOR * V if number == 1 else v_floor
+        floor = REST_FLOOR * V if number == 1 else v_floor
         for i, (condition, up) in enumerate(zip(phase.conditions, phase.directions)):
             value = condition(y[0] * L, y[1] * V, coef, floor)
             assert float(conditions[i]) == pytest.approx(float(value), rel=1e-14, abs=1e-20)

@@ -15,15 +15,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, ArrayLike, Int
 
 from .._core.results import RESULTS, check_result, fail_where
+from .._core.types import Batched
 from .._model.laws import Coefficients
 from .._model.params import Params
 from .._model.phases import FALL, RISE, run_phase
 from .._solver.autodiff import jacobian_jvp
 
-Scalar = Float[Array, "*batch"]
 METHODS = ("auto", "closed-form", "integrated")
 _SERIES_BELOW = 1e-2  # |x| below which the series replace the cancelling closed forms
 _FALL_NEWTON_ITERATIONS = 20
@@ -41,14 +41,14 @@ def _small(x, xp=jnp):
     return small, xp.where(small, 1.0, x)  # a safe argument for the direct branch
 
 
-def phi1(x: ArrayLike, xp=jnp) -> Scalar:
+def phi1(x: ArrayLike, xp=jnp) -> Batched:
     """(1 - exp(-x)) / x, 1 at x = 0. `xp=numpy` evaluates it on the host."""
     small, xs = _small(x, xp)
     series = _series(x, [1.0, -1 / 2, 1 / 6, -1 / 24, 1 / 120, -1 / 720])
     return xp.where(small, series, -xp.expm1(-xs) / xs)
 
 
-def phi2(x: ArrayLike, xp=jnp) -> Scalar:
+def phi2(x: ArrayLike, xp=jnp) -> Batched:
     """(x - 1 + exp(-x)) / x^2, 1/2 at x = 0. `xp=numpy` evaluates it on the host."""
     small, xs = _small(x, xp)
     series = _series(x, [1 / 2, -1 / 6, 1 / 24, -1 / 120, 1 / 720, -1 / 5040, 1 / 40320])
@@ -69,13 +69,13 @@ def _log1p_remainder(u, xp=jnp):
     return xp.where(small, series, (us - xp.log1p(us)) / us**2)
 
 
-def stokes_apex_height(k: ArrayLike, g: ArrayLike, v0: ArrayLike, xp=jnp) -> Scalar:
+def stokes_apex_height(k: ArrayLike, g: ArrayLike, v0: ArrayLike, xp=jnp) -> Batched:
     """Height gained rising from speed v0 under gravity g and Stokes drag rate k:
     (v0^2 / g) (u - ln(1 + u)) / u^2, u = k v0 / g. `xp=numpy` evaluates it on the host."""
     return v0**2 / g * _log1p_remainder(k * v0 / g, xp)
 
 
-def drag_rate(params: Params) -> Scalar:
+def drag_rate(params: Params) -> Batched:
     """Stokes drag per unit mass, k = 6 pi eta_air R / m [1/s] (the flight's 1 / tau)."""
     return 6.0 * jnp.pi * params.eta_air_eff * params.R / params.m
 
@@ -110,10 +110,10 @@ class FlightEnd(eqx.Module):
     - `result`: a `RESULTS` item (`successful` unless the flight failed).
     """
 
-    height: Scalar
-    speed: Scalar
-    duration: Scalar
-    loss_air: Scalar
+    height: Batched
+    speed: Batched
+    duration: Batched
+    loss_air: Batched
     num_steps: Int[Array, "*batch"]
     result: RESULTS
 

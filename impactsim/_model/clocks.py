@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
-Scalar = Float[Array, ""]
+from .._core.types import Scalar
 
 
 class Scales(eqx.Module):

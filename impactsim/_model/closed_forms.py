@@ -6,18 +6,17 @@ Also the paper's own printed forms, so that users can see where they differ (sec
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import ArrayLike
 
+from .._core.types import Batched
 from .params import Params
-
-Scalar = Float[Array, "*batch"]
 
 # 1 + 1.05 S + 2.5 S^2 has no real root: its integral is an arctan with these constants.
 _WILLETT_A, _WILLETT_B = 2.5, 1.05
 _WILLETT_ROOT = jnp.sqrt(4 * _WILLETT_A - _WILLETT_B**2)  # sqrt(4ac - b^2), c = 1
 
 
-def capillary_loss(params: Params) -> Scalar:
+def capillary_loss(params: Params) -> Batched:
     """Exact quasi-static capillary loss, the integral of Willett's force from 0 to s_c.
 
     With u = Rb sqrt(Vw), S = s / u and q = sqrt(4 * 2.5 - 1.05^2):
@@ -32,7 +31,7 @@ def capillary_loss(params: Params) -> Scalar:
     return params.F0 * u * (2.0 / _WILLETT_ROOT) * arc
 
 
-def capillary_loss_paper(params: Params) -> Scalar:
+def capillary_loss_paper(params: Params) -> Batched:
     """The paper's printed form 0.67 F0 R sqrt(V) arctan(0.35 + 1.68 S_c) (R -> Rb, V -> Vw).
 
     It drops the lower limit's arctan(0.352) ~ 0.34 and rounds the coefficients.
@@ -42,22 +41,22 @@ def capillary_loss_paper(params: Params) -> Scalar:
     return 0.67 * params.F0 * u * jnp.arctan(0.35 + 1.68 * S_c)
 
 
-def capillary_loss_paper_rounded(params: Params) -> Scalar:
+def capillary_loss_paper_rounded(params: Params) -> Batched:
     """The paper's final estimate dE_cap ~ F0 R sqrt(V), here F0 Rb sqrt(Vw)."""
     return params.F0 * params.Rb * jnp.sqrt(params.Vw)
 
 
-def viscous_log(params: Params) -> Scalar:
+def viscous_log(params: Params) -> Batched:
     """ln(1 + s_c / delta): the paper's ln(s_c / delta), regularised."""
     return jnp.log1p(params.s_c / params.delta)
 
 
-def viscous_critical_speed(params: Params) -> Scalar:
+def viscous_critical_speed(params: Params) -> Batched:
     """Withdrawal speed below which the viscous force alone captures: v0 ln(1 + s_c/delta)."""
     return params.v0_visc * viscous_log(params)
 
 
-def viscous_withdrawal_speed(params: Params, v_start: ArrayLike) -> Scalar:
+def viscous_withdrawal_speed(params: Params, v_start: ArrayLike) -> Batched:
     """Speed at rupture under lubrication alone: v_start - v0 ln(1 + s_c / delta).
 
     From ms dv/ds = -6 pi eta Rs^2 / (s + delta) (no gravity, air or capillary force).
@@ -66,23 +65,23 @@ def viscous_withdrawal_speed(params: Params, v_start: ArrayLike) -> Scalar:
     return v_start - viscous_critical_speed(params)
 
 
-def viscous_loss(params: Params, v_start: ArrayLike) -> Scalar:
+def viscous_loss(params: Params, v_start: ArrayLike) -> Batched:
     """Viscous loss of a withdrawal that reaches s_c: 1/2 ms (v_start^2 - v(s_c)^2)."""
     v_end = viscous_withdrawal_speed(params, v_start)
     return 0.5 * params.ms * (v_start**2 - v_end**2)
 
 
-def viscous_loss_paper(params: Params, v: ArrayLike) -> Scalar:
+def viscous_loss_paper(params: Params, v: ArrayLike) -> Batched:
     """The paper's high-speed estimate (3 pi / 2) R^2 eta v ln(s_c / delta)."""
     return 1.5 * jnp.pi * params.R**2 * params.eta * v * jnp.log(params.s_c / params.delta)
 
 
-def paper_v0(params: Params) -> Scalar:
+def paper_v0(params: Params) -> Batched:
     """The paper's v0 = 9 eta / (8 rho R) (two-sphere prefactor over the full mass)."""
     return 9.0 * params.eta / (8.0 * params.rho * params.R)
 
 
-def air_loss_flight(params: Params, E: ArrayLike) -> Scalar:
+def air_loss_flight(params: Params, E: ArrayLike) -> Batched:
     """First-order Stokes loss of a full up-and-down flight of apex energy E.
 
     dE_air ~ 4 pi R eta_air / g (2 E / m)^(3/2), the paper's eq. for Delta E_air.
@@ -90,7 +89,7 @@ def air_loss_flight(params: Params, E: ArrayLike) -> Scalar:
     return 4.0 * jnp.pi * params.R * params.eta_air / params.g * (2.0 * E / params.m) ** 1.5
 
 
-def stokes_linear_speed(params: Params, v_start: ArrayLike, distance: ArrayLike) -> Scalar:
+def stokes_linear_speed(params: Params, v_start: ArrayLike, distance: ArrayLike) -> Batched:
     """Speed after travelling `distance` under Stokes drag alone: v - 6 pi eta_air R d / ms.
 
     Linear drag gives ms dv/ds = -6 pi eta_air R exactly (no gravity, no other force).
@@ -98,17 +97,17 @@ def stokes_linear_speed(params: Params, v_start: ArrayLike, distance: ArrayLike)
     return v_start - 6.0 * jnp.pi * params.eta_air * params.R * distance / params.ms
 
 
-def eps_cap(dE_cap: ArrayLike, E: ArrayLike) -> Scalar:
+def eps_cap(dE_cap: ArrayLike, E: ArrayLike) -> Batched:
     """Capillary restitution sqrt(1 - dE_cap / E); zero at and below E = dE_cap."""
     ratio = 1.0 - jnp.asarray(dE_cap) / E
     return jnp.sqrt(jnp.maximum(ratio, 0.0))
 
 
-def eps_visc(E0: ArrayLike, E: ArrayLike) -> Scalar:
+def eps_visc(E0: ArrayLike, E: ArrayLike) -> Batched:
     """Viscous restitution 1 - sqrt(E0 / E); zero at and below the sticking energy E0."""
     return jnp.maximum(1.0 - jnp.sqrt(jnp.asarray(E0) / E), 0.0)
 
 
-def viscous_sticking_energy(params: Params) -> Scalar:
+def viscous_sticking_energy(params: Params) -> Batched:
     """E0 = 1/2 ms [v0 ln(1 + s_c / delta)]^2, the impact energy below which sticking occurs."""
     return 0.5 * params.ms * viscous_critical_speed(params) ** 2

@@ -6,12 +6,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
+from .._core.types import Scalar
 from . import forces
 from .laws import Coefficients
-
-Scalar = Float[Array, ""]
 
 # An event condition maps (s, v, coefficients, scales) to a float whose zero is the event.
 EventCondition = Callable[[Scalar, Scalar, Coefficients, Scalar], Scalar]

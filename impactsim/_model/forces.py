@@ -10,9 +10,9 @@ guards also keep gradients finite at the boundary.
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import ArrayLike
 
-Scalar = Float[Array, "*batch"]
+from .._core.types import Batched
 
 
 def _power(x, p: float):
@@ -28,54 +28,54 @@ def _power(x, p: float):
     return x**p
 
 
-def safe_power(x: ArrayLike, p: float) -> Scalar:
+def safe_power(x: ArrayLike, p: float) -> Batched:
     """x**p for x >= 0, 0 at x = 0, with a finite (zero) gradient at 0."""
     positive = x > 0
     x_safe = jnp.where(positive, x, 1.0)
     return jnp.where(positive, _power(x_safe, p), 0.0)
 
 
-def hertz_force(xi: ArrayLike, k: ArrayLike) -> Scalar:
+def hertz_force(xi: ArrayLike, k: ArrayLike) -> Batched:
     """Elastic Hertz force k xi^(3/2) at overlap xi >= 0."""
     return k * safe_power(xi, 1.5)
 
 
-def hertz_energy(xi: ArrayLike, k: ArrayLike) -> Scalar:
+def hertz_energy(xi: ArrayLike, k: ArrayLike) -> Batched:
     """Elastic energy stored at overlap xi, 2/5 k xi^(5/2)."""
     return 0.4 * k * safe_power(xi, 2.5)
 
 
-def contact_damping_force(xi: ArrayLike, xi_dot: ArrayLike, c_damp: ArrayLike) -> Scalar:
+def contact_damping_force(xi: ArrayLike, xi_dot: ArrayLike, c_damp: ArrayLike) -> Batched:
     """Dashpot force c xi^(1/4) dxi/dt, c = alpha sqrt(ms k) (Tsuji's law)."""
     return c_damp * safe_power(xi, 0.25) * xi_dot
 
 
-def willett_denominator(s: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Scalar:
+def willett_denominator(s: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Batched:
     """1 + 1.05 S + 2.5 S^2 with S = (s / Rb) / sqrt(Vw), evaluated at max(s, 0)."""
     S = jnp.maximum(s, 0.0) / (Rb * jnp.sqrt(Vw))
     return 1.0 + 1.05 * S + 2.5 * S**2
 
 
-def capillary_force(s: ArrayLike, F0: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Scalar:
+def capillary_force(s: ArrayLike, F0: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Batched:
     """Willett's quasi-static bridge force -F0 / (1 + 1.05 S + 2.5 S^2); -F0 in contact."""
     return -F0 / willett_denominator(s, Rb, Vw)
 
 
 def lubrication_force(
     s: ArrayLike, v: ArrayLike, eta: ArrayLike, Rs: ArrayLike, delta: ArrayLike
-) -> Scalar:
+) -> Batched:
     """Reynolds lubrication -6 pi eta Rs^2 v / (s + delta), evaluated at max(s, 0)."""
     return -6.0 * jnp.pi * eta * Rs**2 * v / (jnp.maximum(s, 0.0) + delta)
 
 
-def stokes_drag(v: ArrayLike, eta_air: ArrayLike, R: ArrayLike) -> Scalar:
+def stokes_drag(v: ArrayLike, eta_air: ArrayLike, R: ArrayLike) -> Batched:
     """Stokes drag -6 pi eta_air R v."""
     return -6.0 * jnp.pi * eta_air * R * v
 
 
 def schiller_naumann_factor(
     v: ArrayLike, eta_air: ArrayLike, R: ArrayLike, rho_air: ArrayLike
-) -> Scalar:
+) -> Batched:
     """Drag correction 1 + 0.15 Re^0.687, Re = rho_air |v| 2R / eta_air (1 without air)."""
     has_air = eta_air > 0
     Re = rho_air * jnp.abs(v) * 2.0 * R / jnp.where(has_air, eta_air, 1.0)
@@ -88,7 +88,7 @@ def air_drag(
     R: ArrayLike,
     rho_air: ArrayLike,
     law: str = "stokes",
-) -> Scalar:
+) -> Batched:
     """Air drag on the sphere: Stokes, or Stokes times the Schiller-Naumann factor."""
     force = stokes_drag(v, eta_air, R)
     if law == "schiller-naumann":

@@ -12,10 +12,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._core.types import Scalar
 from . import forces
 from .params import Params
-
-Scalar = Float[Array, ""]
 
 
 class Coefficients(eqx.Module):

@@ -26,9 +26,10 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool
 
 from .._core.results import RESULTS
+from .._core.types import Scalar
 from .._solver.autodiff import anchored
 from .._solver.dopri8 import control_step, rk_step
 from .._solver.events import crossed, event_in_step, first_true
@@ -39,8 +40,6 @@ from .machine_field import DONE, IN_APPROACH, IN_CONTACT, _conditions, _field, _
 from .machine_state import _end_phase, _overlap_unit, _Problem, _State, _Stepper
 from .params import Params
 from .phases import creeps
-
-Scalar = Float[Array, ""]
 
 
 def _args(state: _State, problem: _Problem):

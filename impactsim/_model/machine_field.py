@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool
 
+from .._core.types import Scalar
 from .clocks import Scales
 from .conditions import REST_FLOOR, clamp_release, rest_scales, slowness
 from .laws import Coefficients
-
-Scalar = Float[Array, ""]
 
 # Phase numbers, in the order of `impact.SEGMENT_PHASES`; DONE ends the machine.
 IN_APPROACH, IN_CONTACT, IN_COAST, IN_WITHDRAWAL, DONE = 0, 1, 2, 3, 4

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from .._core.results import RESULTS
+from .._core.types import Scalar
 from . import forces
 from .clocks import QuarticClock, Scales
 from .laws import Coefficients
@@ -24,8 +25,6 @@ from .machine_field import (
     _switches,
 )
 from .phases import APPROACH, COAST, CONTACT_CLAMPED, WITHDRAWAL
-
-Scalar = Float[Array, ""]
 
 _H0 = (APPROACH.h0, CONTACT_CLAMPED.h0, COAST.h0, WITHDRAWAL.h0)  # first trial steps
 _QUARTIC = QuarticClock()

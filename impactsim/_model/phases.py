@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._core.results import RESULTS
+from .._core.types import Scalar
 from .._solver.integrator import integrate_to_event
 from .._solver.stiff import integrate_to_event_stiff
 from .clocks import GapClock, QuarticClock, Scales
@@ -38,15 +39,13 @@ from .laws import (
     withdrawal_law,
 )
 
-Scalar = Float[Array, ""]
-
 
 class PhaseEnd(eqx.Module):
     """Where a phase ended (physical units)."""
 
     s: Scalar
     v: Scalar
-    losses: Float[Array, 4]  # dry, cap, visc, air [J]
+    losses: Float[Array, " 4"]  # dry, cap, visc, air [J]
     duration: Scalar
     fired: tuple[Bool[Array, ""], ...]  # which event ended it, in the order given
     num_steps: Int[Array, ""]

@@ -1,0 +1,6 @@
+"""The array types of the annotations (jaxtyping), one name for each meaning."""
+
+from jaxtyping import Array, Float
+
+Scalar = Float[Array, ""]  # one value: a 0-d array
+Batched = Float[Array, "*batch"]  # a value or a batch of them, taken elementwise
