@@ -26,10 +26,10 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool
+from jaxtyping import ArrayLike, Bool
 
 from .._core.results import RESULTS
-from .._core.types import Scalar
+from .._core.types import ScalarLike
 from .._solver.autodiff import anchored
 from .._solver.dopri8 import control_step, rk_step
 from .._solver.events import crossed, event_in_step, first_true
@@ -149,8 +149,8 @@ def ledger(
 
 def run_machine(
     params: Params,
-    v_in: Scalar,
-    masked: Bool[Array, ""],
+    v_in: ScalarLike,
+    masked: Bool[ArrayLike, ""],
     inputs: RESULTS,
     *,
     rtol: float,

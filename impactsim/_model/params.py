@@ -4,7 +4,6 @@ arXiv:0708.2597, give the model)."""
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
 
 import equinox as eqx
 import jax
@@ -72,12 +71,13 @@ class Params(eqx.Module):
     h_film: Float[Array, "*batch"] = _field(0.0)
     eta_air: Float[Array, "*batch"] = _field(1.8e-5)
     rho_air: Float[Array, "*batch"] = _field(1.2)
-    geometry: Literal["sphere-plate", "sphere-sphere"] = eqx.field(
-        default="sphere-plate", static=True
-    )
+    # the options as str, checked against GEOMETRIES, DRAG_LAWS and BRIDGE_MODELS below: a
+    # Literal would let a runtime type checker raise a bare type error before the ValueError
+    # that names the choices
+    geometry: str = eqx.field(default="sphere-plate", static=True)
     clamp: bool = eqx.field(default=True, static=True)
-    drag: Literal["stokes", "schiller-naumann"] = eqx.field(default="stokes", static=True)
-    bridge: Literal["static"] = eqx.field(default="static", static=True)
+    drag: str = eqx.field(default="stokes", static=True)
+    bridge: str = eqx.field(default="static", static=True)
 
     def __check_init__(self):
         if not jax.config.jax_enable_x64:

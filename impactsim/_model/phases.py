@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._core.results import RESULTS
-from .._core.types import Scalar
+from .._core.types import Scalar, ScalarLike
 from .._solver.integrator import integrate_to_event
 from .._solver.stiff import integrate_to_event_stiff
 from .clocks import GapClock, QuarticClock, Scales
@@ -139,13 +139,13 @@ def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, ma
 
 def run_phase(
     phase: Phase,
-    s0: Scalar,
-    v0: Scalar,
+    s0: ScalarLike,
+    v0: ScalarLike,
     coef: Coefficients,
-    L: Scalar,
-    V: Scalar,
-    v_floor: Scalar,
-    skip: Bool[Array, ""],
+    L: ScalarLike,
+    V: ScalarLike,
+    v_floor: ScalarLike,
+    skip: Bool[ArrayLike, ""],
     *,
     rtol: float,
     atol: float,
@@ -216,7 +216,7 @@ def run_phase(
 CREEP_STIFFNESS = 1e3
 
 
-def creep_stiffness(coef: Coefficients, v_floor: Scalar) -> Scalar:
+def creep_stiffness(coef: Coefficients, v_floor: ScalarLike) -> Scalar:
     """How stiff the approach through the film is: (6 pi eta Rs^2)^2 / (ms m g u_end).
 
     Why this number: a grain that creeps (inertia negligible) drains the film at the speed
@@ -233,7 +233,7 @@ def creep_stiffness(coef: Coefficients, v_floor: Scalar) -> Scalar:
     return jnp.where(coef.weight > 0, visc**2 / (coef.ms * weight * u_end), 0.0)
 
 
-def creeps(coef: Coefficients, h_film, v_floor: Scalar) -> Bool[Array, ""]:
+def creeps(coef: Coefficients, h_film, v_floor: ScalarLike) -> Bool[Array, ""]:
     """Does the approach go to the stiff integrator (a film, `creep_stiffness` above
     `CREEP_STIFFNESS`)?"""
     return (h_film > 0) & (creep_stiffness(coef, v_floor) > CREEP_STIFFNESS)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .._core.ranges import EPS_MIN
 
@@ -105,7 +105,7 @@ _CLAMPED_TABLE = (
 )
 
 
-def alpha_closed_form(eps: Float[Array, "*batch"]) -> Float[Array, "*batch"]:
+def alpha_closed_form(eps: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
     """sqrt(5) |ln eps| / sqrt(ln^2 eps + pi^2): the unclamped inverse (LAMMPS, LIGGGHTS)."""
     log_eps = -jnp.log(eps)
     return jnp.sqrt(5.0) * log_eps / jnp.sqrt(log_eps**2 + jnp.pi**2)
@@ -128,7 +128,7 @@ def _alpha_tabulated(eps):
     return q * (1.0 - eps) / jnp.sqrt(eps)
 
 
-def alpha_from_eps(eps: Float[Array, "*batch"], clamp: bool = True) -> Float[Array, "*batch"]:
+def alpha_from_eps(eps: Float[ArrayLike, "*batch"], clamp: bool = True) -> Float[Array, "*batch"]:
     """Damping constant alpha that gives dry restitution `eps`, for `EPS_MIN <= eps <= 1`.
 
     With the clamp, from the tabulated inverse of eps(alpha) (`_CLAMPED_TABLE`: exact to

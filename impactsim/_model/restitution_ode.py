@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .._core.ranges import EPS_MIN
 from .._core.results import RESULTS
@@ -23,7 +23,7 @@ _MAX_NEWTON = 40
 
 
 def restitution_of_alpha(
-    alpha: Float[Array, ""], clamp: bool = True, rtol: float = 1e-13
+    alpha: Float[ArrayLike, ""], clamp: bool = True, rtol: float = 1e-13
 ) -> Float[Array, ""]:
     """Restitution of the scale-free Hertz dashpot with damping constant `alpha`.
 

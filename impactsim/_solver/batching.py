@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, PyTree
+from jaxtyping import Array, ArrayLike, Bool, PyTree
 
 # A batch of N runs the work in blocks of ceil(N / BLOCKS_PER_BATCH) members: 1 % of active
 # members costs a sixteenth of the batch's loop; a batch where every member is active runs
@@ -28,7 +28,7 @@ BLOCKS_PER_BATCH = 16
 
 
 def run_on_active(
-    fn: Callable[[Bool[Array, ""], PyTree], PyTree], active: Bool[Array, ""], operands: PyTree
+    fn: Callable[[Bool[Array, ""], PyTree], PyTree], active: Bool[ArrayLike, ""], operands: PyTree
 ) -> PyTree:
     """`fn(active, operands)`, which must do nothing costly where `active` is False (and
     still return finite values there, which are not used); under `vmap`, run only on the

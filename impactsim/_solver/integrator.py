@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int, PyTree
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 
 from .._core.results import RESULTS
 from .dopri8 import control_step, rk_step
@@ -43,11 +43,11 @@ from .events import crossed, event_in_step, first_true
 
 def integrate_to_event(
     rhs: Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]],
-    y0: Float[Array, " n"],
+    y0: Float[ArrayLike, " n"],
     args: PyTree,
     conditions: Sequence[Callable[[Float[Array, " n"], PyTree], Float[Array, ""]]],
     directions: Sequence[bool],
-    skip: Bool[Array, ""],
+    skip: Bool[ArrayLike, ""],
     *,
     rtol: float,
     atol: float,

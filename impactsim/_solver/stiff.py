@@ -30,7 +30,7 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int, PyTree
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 
 from .._core.results import RESULTS
 from .events import if_any, locate_in_step, newton_to_event
@@ -134,11 +134,11 @@ def _locate(step, values, y, h, k, g, g_end, fired, directions, active):
 
 def integrate_to_event_stiff(
     rhs: Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]],
-    y0: Float[Array, " n"],
+    y0: Float[ArrayLike, " n"],
     args: PyTree,
     conditions: Sequence[Callable[[Float[Array, " n"], PyTree], Float[Array, ""]]],
     directions: Sequence[bool],
-    skip: Bool[Array, ""],
+    skip: Bool[ArrayLike, ""],
     *,
     rtol: float,
     atol: float,
