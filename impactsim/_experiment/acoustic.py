@@ -21,7 +21,7 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
     and E_n = m g h_n = m g^2 T_n^2 / 8. With Stokes drag the flight that leaves s = 0 at
     speed v and returns at time T has v T phi1(k T) = g T^2 phi2(k T), so
     v = g T phi2(k T) / phi1(k T) in closed form (the same as solving
-    t_rise(v) + t_fall(h(v)) = T), and h = `impactsim.flight.rise(params, v).height`.
+    t_rise(v) + t_fall(h(v)) = T), and h = `flight.rise(params, v).height`.
     With `drag="schiller-naumann"` params the rate is linearised as in `fit_flights`:
     k_eff = k times the Schiller-Naumann factor at the flight's RMS speed v / sqrt(3),
     iterated to a fixed point (first order).

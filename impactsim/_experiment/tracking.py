@@ -156,7 +156,7 @@ def fit_flights(
 
     **Model.** Each flight is fitted by least squares with s(t) = h - g tau^2 phi2(k tau),
     tau = t - t_a, the flight through an apex at (t_a, h) under gravity and Stokes drag
-    (k = 6 pi eta_air R / m, `impactsim.flight.drag_rate`): exact for Stokes drag, for
+    (k = 6 pi eta_air R / m, `flight.drag_rate`): exact for Stokes drag, for
     either sign of tau. Gauss-Newton from the vertex of a parabola fit, converged to ~1e-12
     relative. With `drag="schiller-naumann"` the drag is linearised: k_eff = k times the
     Schiller-Naumann factor at the flight's RMS speed (iterated with the fit). That is first
