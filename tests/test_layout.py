@@ -111,3 +111,26 @@ def test_the_names_the_readme_uses_are_importable():
     for name in im.__all__:
         assert hasattr(im, name), name
     from impactsim.plots import plot_sweep  # noqa: F401  (the README names it)
+
+
+def _longest_chain() -> list[str]:
+    """The longest chain of imports between the package's modules (none is circular)."""
+    graph = {}
+    for module, target, _, _ in EDGES:
+        if target != module and target in MODULES and module != "impactsim":
+            graph.setdefault(module, set()).add(target)
+    memo = {}
+
+    def chain(node):
+        if node not in memo:
+            memo[node] = [node] + max((chain(n) for n in graph.get(node, ())), key=len, default=[])
+        return memo[node]
+
+    return max((chain(m) for m in graph), key=len)
+
+
+if __name__ == "__main__":  # python tests/test_layout.py: the figures of the layout
+    sizes = sorted(((p.read_text().count("\n"), m) for m, p in MODULES.items()), reverse=True)
+    print(f"{len(MODULES)} modules; the largest: " + ", ".join(f"{m} {n}" for n, m in sizes[:5]))
+    longest = _longest_chain()
+    print(f"longest import chain, {len(longest)} modules: " + " -> ".join(longest))
