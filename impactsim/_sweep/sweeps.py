@@ -24,13 +24,6 @@ import numpy as np
 from .._model.params import Params
 from .blocks import _check_finite, _local_devices, _Progress, _warn_failed, compute_block
 from .distributed import _run_on_dask
-from .spec import DEFAULT_DROP_OUTPUTS as DEFAULT_DROP_OUTPUTS
-from .spec import DEFAULT_IMPACT_OUTPUTS as DEFAULT_IMPACT_OUTPUTS
-from .spec import DIMENSION_UNITS as DIMENSION_UNITS
-from .spec import DROP_SWEEP_OUTPUTS as DROP_SWEEP_OUTPUTS
-from .spec import IMPACT_SWEEP_OUTPUTS as IMPACT_SWEEP_OUTPUTS
-from .spec import LOSSES as LOSSES
-from .spec import SweepSpec as SweepSpec
 from .spec import make_spec
 from .storage import _DONE, _open_store, _quiet_zarr, _require, _template, _write_block
 
