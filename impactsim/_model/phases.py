@@ -239,6 +239,13 @@ def creeps(coef: Coefficients, h_film, v_floor: ScalarLike) -> Bool[Array, ""]:
     return (h_film > 0) & (creep_stiffness(coef, v_floor) > CREEP_STIFFNESS)
 
 
+# First trial steps, in each clock's scaled variable. A contact lasts ~3 units of the
+# quartic clock and a withdrawal ~5 of the gap clock, whatever the parameters; their
+# accepted steps are ~0.1-0.3 and ~0.5. A first trial far below that costs steps: with
+# 1e-3 the controller (growth at most 10x a step) took two steps to reach 0.1 in every
+# contact, and one in every withdrawal from 0.05.
+_CONTACT_H0, _WITHDRAWAL_H0 = 0.1, 0.3
+
 APPROACH = Phase(
     "approach",
     approach_law,
@@ -262,6 +269,7 @@ CONTACT_CLAMPED = Phase(
     (clamp_release, speed, at_rest),  # force reaches zero; pulled back before letting go
     (False, False, False),
     clock=QuarticClock(),
+    h0=_CONTACT_H0,
 )
 CONTACT_UNCLAMPED = Phase(
     "contact",
@@ -269,6 +277,7 @@ CONTACT_UNCLAMPED = Phase(
     (gap, speed, at_rest),  # overlap closes; pulled back before letting go
     (True, False, False),
     clock=QuarticClock(),
+    h0=_CONTACT_H0,
 )
 COAST = Phase(
     "coast",
@@ -283,7 +292,7 @@ WITHDRAWAL = Phase(
     (gap_to_rupture, speed_above_floor),  # rupture; captured by the bridge
     (True, False),
     clock=GapClock(),
-    h0=0.05,
+    h0=_WITHDRAWAL_H0,
 )
 # Flights between impacts (drops): gravity and air only, translation invariant in s, so
 # each starts at s = 0 (rise, from rupture) or s = H (fall, to the next approach).
