@@ -53,6 +53,7 @@ from ._model.params import Params as Params  # noqa: E402
 from ._model.restitution import alpha_closed_form as alpha_closed_form  # noqa: E402
 from ._model.restitution import alpha_from_eps as alpha_from_eps  # noqa: E402
 from ._model.restitution_ode import restitution_of_alpha as restitution_of_alpha  # noqa: E402
+from ._solver.options import SolverOptions as SolverOptions  # noqa: E402
 from ._sweep.sweeps import sweep as sweep  # noqa: E402  (xarray, zarr, dask: when a sweep runs)
 
 try:
@@ -83,6 +84,7 @@ __all__ = [
     "sensitivity",
     "sweep",
     "Params",
+    "SolverOptions",
     "closed_forms",
     "compiler_options",
     "forces",

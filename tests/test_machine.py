@@ -100,7 +100,7 @@ def test_segments_equal_phase_by_phase():
     """The phases as segments (what trajectories are sampled from)."""
     params = im.Params(h_film=20e-6, eta=0.02)
     _, seg = impact_with_segments(params, 0.5)
-    _, expected = _impact_floats(params, 0.5, 1e-10, 1e-10, 16384, "rk-phases", segments=True)
+    _, expected = _impact_floats(params, 0.5, im.SolverOptions(backend="rk-phases"), segments=True)
     active = np.asarray(seg["active"]) > 0
     np.testing.assert_array_equal(active, np.asarray(expected["active"]) > 0)
     assert active.sum() == len(SEGMENT_PHASES)  # approach, contact, coast, withdrawal

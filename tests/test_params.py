@@ -112,3 +112,47 @@ def test_float32_is_refused_with_a_clear_error():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert run.returncode == 0, run.stderr
     assert "refused: impactsim needs float64" in run.stdout
+
+
+def test_solver_options_are_one_validated_hashable_value():
+    from impactsim._solver.options import solver_options
+
+    default = im.SolverOptions()
+    assert (default.rtol, default.atol, default.max_steps, default.backend) == (
+        1e-10,
+        1e-10,
+        16384,
+        "rk",
+    )
+    assert hash(im.SolverOptions(rtol=1e-9)) == hash(im.SolverOptions(rtol=1e-9))
+    assert im.SolverOptions(rtol=1e-9) != default
+    # keywords replace the fields they name; None leaves them
+    given = solver_options(im.SolverOptions(rtol=1e-9), max_steps=100, atol=None)
+    assert given == im.SolverOptions(rtol=1e-9, max_steps=100)
+    assert solver_options(None) == default
+    for bad, match in [
+        (dict(rtol=0.0), "rtol"),
+        (dict(atol=float("nan")), "atol"),
+        (dict(rtol=True), "rtol"),
+        (dict(max_steps=0), "max_steps"),
+        (dict(max_steps=10.0), "max_steps"),
+        (dict(backend="euler"), "backend"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            im.SolverOptions(**bad)
+    with pytest.raises(TypeError, match="SolverOptions"):
+        im.impact(im.Params(), 0.5, solver={"rtol": 1e-9})
+    # what runs the fused integrator only says so, before anything is compiled
+    with pytest.raises(ValueError, match="runs backend 'rk' only"):
+        im.drop(im.Params(), 0.01, 2, solver=im.SolverOptions(backend="diffrax"))
+    with pytest.raises(ValueError, match="runs backend 'rk' only"):
+        im.sweep(im.Params(), {"v_in": [0.5]}, solver=im.SolverOptions(backend="rk-phases"))
+
+
+def test_solver_options_reach_the_integrator():
+    params = im.Params()
+    starved = im.impact(params, 0.5, solver=im.SolverOptions(max_steps=3), throw=False)
+    assert starved.result == im.RESULTS.max_steps_reached
+    # a keyword replaces that field of `solver`; the defaults are SolverOptions()'s
+    full = im.impact(params, 0.5, solver=im.SolverOptions(max_steps=3), max_steps=16384)
+    assert float(full.v_out) == float(im.impact(params, 0.5).v_out)

@@ -22,7 +22,7 @@ def test_sampled_phases_end_where_the_next_one_starts():
     duration lands on the next phase's start state, and the withdrawal on rupture: the
     trajectory sampler and the event-driven phase machine agree."""
     p = FILM
-    d, seg = drop_program(*prepare_drop(p, 0.02, BOUNCES, 1e-10, 1e-10, 16384, "auto", True))
+    d, seg = drop_program(*prepare_drop(p, 0.02, BOUNCES, im.SolverOptions(), "auto", True))
     assert float(jnp.max(jnp.abs(d.ledger_residual))) < 1e-9  # a wet drop with a film
     coef = Coefficients.from_params(p)
     seg = {k: np.asarray(v) for k, v in seg.items()}

@@ -33,6 +33,7 @@ from .._model.impact import result_as_dict as _impact_as_dict
 from .._model.impact import result_from_dict as _impact_from_dict
 from .._model.machine import may_creep
 from .._model.params import Params
+from .._solver.options import SolverOptions, rk_only, solver_options
 from .flight import _check_method, _fall, _rise
 
 
@@ -93,9 +94,7 @@ class DropResult(eqx.Module):
 
 
 class DropOptions(eqx.Module):
-    rtol: float = eqx.field(static=True)
-    atol: float = eqx.field(static=True)
-    max_steps: int = eqx.field(static=True)
+    solver: SolverOptions = eqx.field(static=True)  # the impacts' (and flights' max_steps)
     flight: str = eqx.field(static=True)
     segments: bool = eqx.field(static=True, default=False)  # also return impact phases
     # False: impacts without their custom JVP (forward mode only), for a caller that puts
@@ -115,10 +114,10 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
     m, g = params.m, params.g
     height = apex - params.h_film
     falls = alive & (height > 0)
-    flight = dict(method=opts.flight, max_steps=opts.max_steps)
+    flight = dict(method=opts.flight, max_steps=opts.solver.max_steps)
     down = _fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
     v_in = jnp.where(falls, down.speed, v_spare)
-    solver = dict(rtol=opts.rtol, atol=opts.atol, max_steps=opts.max_steps, creep=opts.creep)
+    solver = dict(solver=opts.solver, creep=opts.creep)
     if opts.segments:
         hit, segments = impact_with_segments(params, v_in, masked=~falls, **solver)
     elif opts.custom_jvp:
@@ -171,15 +170,17 @@ def _check_height(params: Params, H0, name="H0"):
         )
 
 
-def check_options(params, rtol, atol, max_steps, flight_method, segments=False, creep=None):
-    """The options of a drop's program; `creep`: whether its impacts can creep through a
-    film (default: as `params` allow, `machine.may_creep`)."""
+def check_options(params, solver, flight_method, segments=False, creep=None):
+    """The options of a drop's program (`solver`: a `SolverOptions`, backend "rk"); `creep`:
+    whether its impacts can creep through a film (default: as `params` allow,
+    `machine.may_creep`)."""
+    rk_only(solver, "a drop")
     _check_method(params, flight_method, "flight")  # an unknown or impossible flight method
     creep = may_creep(params) if creep is None else bool(creep)
-    return DropOptions(rtol, atol, max_steps, flight_method, segments, creep=creep)
+    return DropOptions(solver, flight_method, segments, creep=creep)
 
 
-def prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=False):
+def prepare_drop(params, H0, bounces, solver, flight, segments=False):
     """Validate a drop request; the arguments of `drop_program`."""
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
@@ -187,7 +188,7 @@ def prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight, segments=Fa
         raise ValueError(f"bounces must be a positive int, got {bounces!r}")
     check_drop_params(params)
     _check_height(params, H0)
-    opts = check_options(params, rtol, atol, max_steps, flight, segments)
+    opts = check_options(params, solver, flight, segments)
     return params, jnp.asarray(H0, jnp.float64), int(bounces), opts
 
 
@@ -232,9 +233,10 @@ def drop(
     H0: ArrayLike,
     bounces: int,
     *,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
     flight: str = "auto",
     throw: bool = True,
 ) -> DropResult:
@@ -249,8 +251,8 @@ def drop(
     - `H0`: release gap [m], above the film.
     - `bounces`: the number of impacts to simulate (a static int; entries after a capture
       are masked).
-    - `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`); `max_steps`
-      is also the step budget of integrated flights.
+    - `solver`, `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`;
+      backend "rk"); `max_steps` is also the step budget of integrated flights.
     - `flight`: `"auto"` (closed-form flights for Stokes drag, integrated for
       Schiller-Naumann), `"closed-form"` or `"integrated"`.
     - `throw`: raise `SimulationError` if an impact or flight failed; with `False`, or
@@ -260,7 +262,8 @@ def drop(
 
     A `DropResult`.
     """
-    request = prepare_drop(params, H0, bounces, rtol, atol, max_steps, flight)
+    solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    request = prepare_drop(params, H0, bounces, solver, flight)
     if is_concrete(request[:2]):  # at top level: a program a later process can load
         params, H0, bounces, opts = request
 
@@ -348,9 +351,10 @@ def return_map(
     params: Params,
     E_n: ArrayLike,
     *,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
     flight: str = "auto",
     throw: bool = True,
 ) -> Float[Array, "*batch"]:
@@ -363,7 +367,7 @@ def return_map(
 
     - `params`: a `Params` with geometry `"sphere-plate"` and g > 0.
     - `E_n`: apex energies [J], each above m g h_film.
-    - `rtol`, `atol`, `max_steps`, `flight`: as for `drop`.
+    - `solver`, `rtol`, `atol`, `max_steps`, `flight`: as for `drop`.
     - `throw`: raise `SimulationError` where a bounce failed. With `False`, or under a
       caller's `jit` (where nothing can be raised), failed bounces are NaN, never a
       number that looks like an answer.
@@ -377,7 +381,8 @@ def return_map(
             raise ValueError(f"E_n must be finite and > 0 J, got {arr!r}")
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
             _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
-    opts = check_options(params, rtol, atol, max_steps, flight)
+    solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    opts = check_options(params, solver, flight)
     E_next, codes = _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)
     if throw:
         check_result(from_code(codes), "return_map")

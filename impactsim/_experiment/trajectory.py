@@ -20,6 +20,7 @@ from .._model.impact import SEGMENT_PHASES
 from .._model.laws import Coefficients, flight_law
 from .._model.params import Params
 from .._model.phases import scaled_field
+from .._solver.options import SolverOptions, solver_options
 from .drop import DropResult, drop_program, prepare_drop
 from .flight import _check_method, fall, stokes_path
 
@@ -110,6 +111,7 @@ def trajectory(
     t0: float = 0.0,
     *,
     flight: str = "auto",
+    solver: SolverOptions | None = None,
 ) -> Trajectory:
     """The gap s(t) of a drop sampled like a camera, frames at t0 + k / fps.
 
@@ -123,7 +125,7 @@ def trajectory(
     - `params`: a `Params` (sphere on a plate, g > 0).
     - `H0`: release gap [m]; `bounces`: impacts to simulate (as for `drop`).
     - `fps`: frame rate [1/s]; `t0`: time of the first frame [s].
-    - `flight`: as for `drop`.
+    - `flight`, `solver`: as for `drop`.
 
     **Returns:**
 
@@ -133,7 +135,7 @@ def trajectory(
         raise ValueError(f"fps = {fps!r} must be finite and > 0")
     if not np.isfinite(t0):
         raise ValueError(f"t0 = {t0!r} must be finite")
-    request = prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, flight, segments=True)
+    request = prepare_drop(params, H0, bounces, solver_options(solver), flight, segments=True)
     result, seg = drop_program(*request)
     check_result(result.result, "trajectory")
     method = _check_method(params, flight)

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 
 from .._experiment.returnmap import ReturnMap
 from .._model.params import Params
+from .._solver.options import SolverOptions, solver_options
 from .coordinates import Prior
 from .fit_result import FitResult, _finish
 from .least_squares import LOSSES
@@ -36,9 +37,10 @@ def fit_return_map(
     priors: Mapping[str, tuple[float, float] | Prior] | None = None,
     start: Mapping[str, float] | None = None,
     profiles: Sequence[str] | str = "auto",
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
     tol: float = 1e-8,
     fit_steps: int = 200,
     loss: str = "linear",
@@ -64,7 +66,8 @@ def fit_return_map(
     - `start`: starting values by label, overriding `params`.
     - `profiles`: parameters to profile after the fit (`FitResult.profile`); `"auto"`
       profiles delta when it is free, `()` none.
-    - `rtol`, `atol`, `max_steps`: the simulator's options (as for `return_map`).
+    - `solver`, `rtol`, `atol`, `max_steps`: the simulator's options (as for
+      `return_map`).
     - `tol`, `fit_steps`: the solver's tolerance (on z and on the residuals; raised to the
       simulator's resolution where that is coarser, see `residual_noise`) and step budget.
     - `loss`, `f_scale`: `"linear"` (least squares), or a robust loss against outliers,
@@ -82,9 +85,8 @@ def fit_return_map(
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
     if not (isinstance(f_scale, int | float) and math.isfinite(f_scale) and f_scale > 0):
         raise ValueError(f"f_scale must be a number > 0 (in sigma), got {f_scale!r}")
-    problem = _build_problem(
-        data, params, free, shared, priors, rtol, atol, max_steps, tol, fit_steps
-    )
+    solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    problem = _build_problem(data, params, free, shared, priors, solver, tol, fit_steps)
     problem.loss, problem.f_scale = loss, float(f_scale)
     start_values = {}
     for e, name in enumerate(problem.names):

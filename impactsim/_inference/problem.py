@@ -237,7 +237,7 @@ class _Problem:
 
     def solve(self, z0: np.ndarray, held: Mapping[str, float] | None = None) -> _Solution:
         arrays, _ = self.arrays(held)
-        floor = residual_noise(self.opts.rtol, arrays.E_next, arrays.weight)
+        floor = residual_noise(self.opts.solver.rtol, arrays.E_next, arrays.weight)
         tol = jnp.asarray(max(self.tol, floor), jnp.float64)
         args = (arrays, self.statics, self.opts, self.driven)
         return _solve(_residuals, jnp.asarray(z0), args, tol, self.max_steps)
@@ -267,9 +267,7 @@ def _as_sets(data, params) -> tuple[tuple[str, ...], dict, dict]:
     return sets, dict(data), per_set
 
 
-def _build_problem(
-    data, params, free, shared, priors, rtol, atol, max_steps, tol, fit_steps
-) -> _Problem:
+def _build_problem(data, params, free, shared, priors, solver, tol, fit_steps) -> _Problem:
     if not (isinstance(tol, float) and 0 < tol < 1):
         raise ValueError(f"tol must be a float in (0, 1), got {tol!r}")
     if not (isinstance(fit_steps, int) and fit_steps > 0):
@@ -334,7 +332,7 @@ def _build_problem(
         )
     # the creep's integrator only if some set has a film, or its thickness is fitted
     creep = "h_film" in fields or any(may_creep(per_set[s]) for s in sets)
-    opts = check_options(per_set[sets[0]], rtol, atol, max_steps, "auto", creep=creep)
+    opts = check_options(per_set[sets[0]], solver, "auto", creep=creep)
     return _Problem(
         sets=sets,
         data=data,

@@ -16,6 +16,7 @@ from jaxtyping import Array, Float
 from .._experiment.drop import drop, prepare_drop
 from .._model.impact import CHANNELS, impact
 from .._model.params import FIELD_RANGES, Params
+from .._solver.options import SolverOptions, solver_options
 
 IMPACT_OUTPUTS = (
     "v_out",
@@ -108,6 +109,7 @@ def sensitivity(
     bounces: int = 4,
     outputs: tuple[str, ...] | None = None,
     wrt: tuple[str, ...] = DEFAULT_WRT,
+    solver: SolverOptions | None = None,
 ) -> Sensitivity:
     """Exact derivatives of one impact's (or one drop's) outputs with respect to `Params`
     fields.
@@ -125,6 +127,7 @@ def sensitivity(
     - `outputs`: names of `ImpactResult` quantities (`IMPACT_OUTPUTS`; default
       `DEFAULT_OUTPUTS`), or of the drop's (default: the apex energies `E_1`..`E_n`).
     - `wrt`: `Params` float fields to differentiate with respect to.
+    - `solver`: the simulator's `SolverOptions` (default `SolverOptions()`).
 
     **Returns:**
 
@@ -133,25 +136,26 @@ def sensitivity(
     if (v_in is None) == (H0 is None):
         raise ValueError("give either v_in (one impact) or H0 (a drop), not both or neither")
     wrt = tuple(wrt)
+    solver = solver_options(solver)
     if v_in is not None:
         outputs = tuple(outputs) if outputs is not None else DEFAULT_OUTPUTS
         _check_names(outputs, wrt, IMPACT_OUTPUTS)
-        impact(params, v_in)  # validates v_in eagerly, with a clear message
+        impact(params, v_in, solver=solver)  # validates v_in eagerly, with a clear message
 
         def fn(x):
-            r = impact(params.replace(**x), v_in)
+            r = impact(params.replace(**x), v_in, solver=solver)
             return jnp.stack([jnp.asarray(getattr(r, name), jnp.float64) for name in outputs])
 
         title = f"Sensitivity of one impact at v_in = {float(v_in):g} m/s"
     else:
         # validates params, H0 and bounces eagerly, without running the drop
-        prepare_drop(params, H0, bounces, 1e-10, 1e-10, 16384, "auto")
+        prepare_drop(params, H0, bounces, solver, "auto")
         allowed = drop_outputs(bounces)
         outputs = tuple(outputs) if outputs is not None else allowed[:bounces]
         _check_names(outputs, wrt, allowed)
 
         def fn(x):
-            d = drop(params.replace(**x), H0, bounces)
+            d = drop(params.replace(**x), H0, bounces, solver=solver)
             losses = {f"loss_{c}": jnp.sum(v) for c, v in d.loss_per_bounce.items()}
             series = {"E": d.E, "t_apex": d.t_apex}
             values = [

@@ -29,6 +29,7 @@ from .._experiment.flight import stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
+from .._solver.options import SolverOptions, solver_options
 from .coordinates import FIELDS, _as_prior, _natural, _upper, to_unconstrained
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
@@ -209,7 +210,7 @@ class _TrackProblem:
     def solve(self, z0, held=None):
         arrays, _ = self.arrays(held)
         args = (arrays, self.statics, self.opts, self.bounces, driven_fields(self.entry_field))
-        floor = residual_noise(self.opts.rtol, arrays.s, arrays.weight)
+        floor = residual_noise(self.opts.solver.rtol, arrays.s, arrays.weight)
         tol = jnp.asarray(max(self.tol, floor), jnp.float64)
         return _solve(_track_residuals, jnp.asarray(z0), args, tol, self.max_steps)
 
@@ -242,6 +243,7 @@ def fit_trajectory(
     profiles: Sequence[str] = (),
     tol: float = 1e-8,
     fit_steps: int = 200,
+    solver: SolverOptions | None = None,
 ) -> FitResult:
     """Fit `Params` fields to a tracked drop s(t), frame by frame, with the drop simulator.
 
@@ -258,7 +260,8 @@ def fit_trajectory(
     - `cut`: frames at or below this gap [m] are left out (the impact and the bridge
       act there); default 2 s_c of `params` (or h_film) plus 3 sigma, so that the fit may
       grow the bridge without its range reaching fitted frames.
-    - `priors`, `start`, `profiles`, `tol`, `fit_steps`: as for `fit_return_map`.
+    - `priors`, `start`, `profiles`, `tol`, `fit_steps`, `solver`: as for
+      `fit_return_map`.
     """
     params = Params() if params is None else params
     if not isinstance(params, Params):
@@ -289,7 +292,7 @@ def fit_trajectory(
     if int(used.sum()) <= len(names):
         raise ValueError(f"only {int(used.sum())} frames above the bridge range")
     creep = "h_film" in free or may_creep(params)
-    opts = check_options(params, 1e-10, 1e-10, 16384, "auto", creep=creep)
+    opts = check_options(params, solver_options(solver), "auto", creep=creep)
     problem = _TrackProblem(
         track=Track(jnp.asarray(t[used]), jnp.asarray(s[used]), sigma),
         params={"trajectory": params},

@@ -9,7 +9,6 @@ step, so a captured batch member costs no more than a bouncing one.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import equinox as eqx
 import jax
@@ -30,6 +29,7 @@ from .._core.results import (
     range_result,
 )
 from .._solver.autodiff import jacobian_jvp
+from .._solver.options import SolverOptions, rk_only, solver_options
 from . import forces
 from .conditions import REST_FLOOR
 from .laws import Coefficients
@@ -48,10 +48,8 @@ from .phases import (
 # The phases in the order of `impact_with_segments` (the coast is inactive without the clamp).
 SEGMENT_PHASES = (APPROACH, CONTACT_CLAMPED, COAST, WITHDRAWAL)
 V_FLOOR = 1e-6  # capture speed, relative to v_in
+DEFAULT_SOLVER = SolverOptions()
 CHANNELS = ("dry", "cap", "visc", "air")
-# "rk": all phases in one loop (`machine`); "rk-phases": the same integrator phase by phase;
-# "diffrax": phase by phase through `diffrax.diffeqsolve` (a second integrator).
-BACKENDS = ("rk", "rk-phases", "diffrax")
 
 
 class ImpactResult(eqx.Module):
@@ -120,7 +118,7 @@ def _masked(end: PhaseEnd, active):
 
 
 def _impact_floats(
-    params: Params, v_in, rtol, atol, max_steps, backend, segments=False, masked=False, creep=True
+    params: Params, v_in, solver: SolverOptions, segments=False, masked=False, creep=True
 ):
     """The impact as a dict of float scalars (the differentiable core).
 
@@ -131,30 +129,32 @@ def _impact_floats(
     """
     inputs = _input_result(params, v_in)
     masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
-    if backend == "rk":
+    if solver.backend == "rk":
         options = dict(
-            rtol=rtol, atol=atol, max_steps=max_steps, v_floor_ratio=V_FLOOR, creep=creep
+            rtol=solver.rtol,
+            atol=solver.atol,
+            max_steps=solver.max_steps,
+            v_floor_ratio=V_FLOOR,
+            creep=creep,
         )
         out, seg, result = run_machine(params, v_in, masked, inputs, **options)
     else:
-        phase_backend = {"rk-phases": "rk", "diffrax": "diffrax"}[backend]
-        out, seg, result = _phase_by_phase(
-            params, v_in, masked, inputs, rtol, atol, max_steps, phase_backend
-        )
+        out, seg, result = _phase_by_phase(params, v_in, masked, inputs, solver)
     finite = jnp.all(jnp.stack([jnp.isfinite(x) for x in out.values()]))
     result = fail_where(~finite & ~masked, RESULTS.nonfinite, result)
     out["result"] = code_of(result).astype(jnp.float64)  # a float output, like `stuck`
     return (out, seg) if segments else out
 
 
-def _phase_by_phase(params: Params, v_in, masked, inputs, rtol, atol, max_steps, backend):
+def _phase_by_phase(params: Params, v_in, masked, inputs, solver: SolverOptions):
     """The impact phase after phase, each in its own integration (`run_phase`): the same
     model as the machine (`machine.run_machine`), for the second integrator (diffrax) and
     as the reference the machine is tested against."""
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
-    opts = dict(rtol=rtol, atol=atol, max_steps=max_steps, backend=backend)
+    backend = {"rk-phases": "rk", "diffrax": "diffrax"}[solver.backend]
+    opts = dict(rtol=solver.rtol, atol=solver.atol, max_steps=solver.max_steps, backend=backend)
     false = jnp.zeros((), bool)
 
     # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).
@@ -317,7 +317,7 @@ def _input_result(params: Params, v_in) -> RESULTS:
 
 
 def impact_with_segments(
-    params: Params, v_in, *, rtol=1e-10, atol=1e-10, max_steps=16384, masked=False, creep=True
+    params: Params, v_in, *, solver=DEFAULT_SOLVER, masked=False, creep=True
 ) -> tuple[ImpactResult, dict]:
     """An impact and its phases as segments (arrays over `SEGMENT_PHASES`): start time,
     initial gap and speed, length and speed units, duration, and whether the phase ran.
@@ -326,7 +326,7 @@ def impact_with_segments(
     custom JVP of `impact`, so use `impact` for derivatives.
     """
     out, seg = _impact_floats(
-        params, v_in, rtol, atol, max_steps, "rk", segments=True, masked=masked, creep=creep
+        params, v_in, rk_only(solver, "impact_with_segments"), True, masked, creep
     )
     return _result(v_in, out), seg
 
@@ -335,10 +335,7 @@ def impact_with_segments(
 def _impact_jit(
     params: Params,
     v_in,
-    rtol: float,
-    atol: float,
-    max_steps: int,
-    backend: str,
+    solver: SolverOptions,
     masked=False,
     creep: bool = True,
 ):
@@ -348,53 +345,39 @@ def _impact_jit(
         # `masked` is an input, not a closure: a custom JVP must not close over tracers
         dynamic, v, masked = x
         p = eqx.combine(dynamic, static)
-        return _impact_floats(
-            p, v, rtol, atol, max_steps, backend, masked=masked > 0.5, creep=creep
-        )
+        return _impact_floats(p, v, solver, masked=masked > 0.5, creep=creep)
 
     masked = jnp.asarray(masked, jnp.float64)
     return _result(v_in, jacobian_jvp(floats)((dynamic, v_in, masked)))
 
 
-def impact_masked(
-    params: Params, v_in, masked, *, rtol, atol, max_steps, creep=True
-) -> ImpactResult:
+def impact_masked(params: Params, v_in, masked, *, solver, creep=True) -> ImpactResult:
     """`impact` for a batch or scan member that may be unused (`masked`): its phases are
     all skipped, so it costs nothing and cannot fail. For `drop` and `return_map`.
     `creep`: as for `machine.run_machine`."""
-    return _impact_jit(params, v_in, rtol, atol, max_steps, "rk", masked, creep)
+    return _impact_jit(params, v_in, rk_only(solver, "a drop"), masked, creep)
 
 
-def impact_forward(
-    params: Params, v_in, masked, *, rtol, atol, max_steps, creep=True
-) -> ImpactResult:
+def impact_forward(params: Params, v_in, masked, *, solver, creep=True) -> ImpactResult:
     """`impact_masked` without the custom JVP: derivatives in forward mode only, through
     the solver's loop itself. For a caller that puts one custom JVP around a whole batch
     (the fits, `autodiff.batch_jvp`): JAX then batches the derivative program once, over
     the tangents, where a custom JVP inside the batch is batched over the tangents and
     again over the batch (the fit's Jacobian traced in 7.0 s, now 5.4 s:
     `benchmarks/README.md`)."""
-    out = _impact_floats(params, v_in, rtol, atol, max_steps, "rk", masked=masked, creep=creep)
+    out = _impact_floats(params, v_in, rk_only(solver, "a fit"), masked=masked, creep=creep)
     return _result(v_in, out)
-
-
-def check_solver_options(rtol, atol, max_steps) -> None:
-    """The solver options of `impact` (and of sweeps built on it), checked eagerly."""
-    for name, value in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(value, int | float) and 0 < value < 1 and math.isfinite(value)):
-            raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
-    if not (isinstance(max_steps, int) and max_steps > 0):
-        raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
 
 
 def impact(
     params: Params,
     v_in: ArrayLike,
     *,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
-    backend: str = "rk",
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
+    backend: str | None = None,
     throw: bool = True,
 ) -> ImpactResult:
     """Simulate one impact of speed `v_in` onto the wetted plate (or a second grain).
@@ -408,16 +391,11 @@ def impact(
 
     - `params`: a `Params`.
     - `v_in`: impact speed [m/s], > 0 (downwards).
-    - `rtol`, `atol`: solver tolerances on the scaled state (lengths in units of the phase's
-      natural length, speeds of v_in); the defaults give ~1e-9 relative accuracy.
-    - `max_steps`: step budget per phase. Overdamped creep through a thick viscous film
-      is stiff for an explicit solver and can take thousands of steps (4857 for a 0.3 mm
-      grain through 45 um of 50 mPa s); under `vmap` a batch runs as long as its slowest
-      member needs.
-    - `backend`: `"rk"`, the fused Dopri8 integrator running all phases in one loop
-      (`machine`: fast under `vmap`, one small program); `"rk-phases"`, the same integrator
-      phase after phase; or `"diffrax"`, the phases through `diffrax.diffeqsolve` (a
-      second integrator to check against).
+    - `solver`: a `SolverOptions` (tolerances, step budget per phase, integrator); its
+      defaults give ~1e-9 relative accuracy. Under `vmap` a batch runs as long as its
+      slowest member needs.
+    - `rtol`, `atol`, `max_steps`, `backend`: the fields of `solver`, given one by one
+      (each replaces that field of `solver`, or of `SolverOptions()`).
     - `throw`: raise `SimulationError` if the impact failed (a step budget spent, a
       non-finite result). With `False`, or under a caller's `jit`/`vmap` (where nothing
       can be raised), the failure is reported in `ImpactResult.result` only.
@@ -436,14 +414,12 @@ def impact(
             raise ValueError(
                 f"v_in = {arr!r} m/s: the impact speed must be finite and > 0 (downwards)"
             )
-    check_solver_options(rtol, atol, max_steps)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps, backend=backend)
     v_in = jnp.asarray(v_in, jnp.float64)
     # static, as `_impact_jit` takes them after (params, v_in): nothing masked, and the
     # creep's integrator only where a film is possible (`machine.may_creep`)
     masked, creep = False, may_creep(params)
-    options = (rtol, atol, max_steps, backend, masked, creep)
+    options = (solver, masked, creep)
     if is_concrete((params, v_in)):  # at top level: a program a later process can load
         out = aot.call_with_params(
             "impact", lambda p, v: result_as_dict(_impact_jit(p, v, *options)), params, v_in,

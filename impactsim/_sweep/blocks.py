@@ -47,20 +47,17 @@ def _drop_outputs(result) -> dict:
 def _program(spec_key: tuple, size: int, devices: tuple):
     """The compiled block evaluator for one sweep definition and block size: the fixed
     parameters are inputs, not constants, so a new value never recompiles."""
-    mode, names, options, outputs, bounces, rtol, atol, max_steps = spec_key
+    mode, names, options, outputs, bounces, solver = spec_key
     options = dict(options)
 
     def one(base, swept):
         fields = {**base, **{k: v for k, v in swept.items() if k in FIELD_RANGES}}
         params = Params(**fields, **options)
         if mode == "impact":
-            result = impact(
-                params, swept["v_in"], rtol=rtol, atol=atol, max_steps=max_steps, throw=False
-            )
+            result = impact(params, swept["v_in"], solver=solver, throw=False)
             out = _impact_outputs(result)
         else:
-            solver = dict(rtol=rtol, atol=atol, max_steps=max_steps, throw=False)
-            result = drop(params, swept["H0"], bounces, **solver)
+            result = drop(params, swept["H0"], bounces, solver=solver, throw=False)
             out = _drop_outputs(result)
         return {name: out[name] for name in outputs}
 
@@ -105,9 +102,7 @@ def compute_block(spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
         spec.options,
         spec.outputs,
         spec.bounces,
-        spec.rtol,
-        spec.atol,
-        spec.max_steps,
+        spec.solver,
     )
     program, spread = _program(key, size, devices)
     base = {k: np.float64(v) for k, v in spec.base}

@@ -11,8 +11,9 @@ from collections.abc import Mapping
 import numpy as np
 
 from .._experiment.drop import check_drop_params
-from .._model.impact import CHANNELS, check_solver_options
+from .._model.impact import CHANNELS
 from .._model.params import FIELD_RANGES, Params, describe_range, in_range
+from .._solver.options import SolverOptions, rk_only, solver_options
 
 # what a sweep can compute, with units (attributes of the Dataset's variables)
 IMPACT_SWEEP_OUTPUTS = {
@@ -72,9 +73,7 @@ class SweepSpec:
     block: tuple[int, ...]  # block shape
     devices: int  # local devices a block is spread over (0: all)
     bounces: int
-    rtol: float
-    atol: float
-    max_steps: int
+    solver: SolverOptions  # backend "rk"
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -152,9 +151,10 @@ def make_spec(
     bounces: int = 8,
     chunk: int = 4096,
     devices: int = 0,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
 ) -> SweepSpec:
     """Validate a sweep request (see `sweep`) and return its `SweepSpec`."""
     if not isinstance(params, Params):
@@ -200,7 +200,7 @@ def make_spec(
             raise ValueError(f"H0 = {lowest!r} m must lie above the film (h_film = {film!r} m)")
     if not (isinstance(chunk, int) and chunk > 0):
         raise ValueError(f"chunk must be a positive int (points per block), got {chunk!r}")
-    check_solver_options(rtol, atol, max_steps)
+    solver = rk_only(solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps), "a sweep")
     shape = tuple(len(v) for v in values.values())
     return SweepSpec(
         mode=mode,
@@ -213,7 +213,5 @@ def make_spec(
         block=_block_shape(shape, chunk),
         devices=int(devices),
         bounces=int(bounces),
-        rtol=float(rtol),
-        atol=float(atol),
-        max_steps=int(max_steps),
+        solver=solver,
     )

@@ -78,7 +78,9 @@ def _template(spec: SweepSpec, lazy: bool):
         "block_shape": list(spec.block),
         "fixed_parameters": json.dumps(dict(spec.base) | dict(spec.fixed)),
         "options": json.dumps(dict(spec.options)),
-        "solver": json.dumps(dict(rtol=spec.rtol, atol=spec.atol, max_steps=spec.max_steps)),
+        "solver": json.dumps(
+            {name: getattr(spec.solver, name) for name in ("rtol", "atol", "max_steps")}
+        ),
     }
     attrs |= {f"fixed_{k}": v for k, v in spec.fixed}
     if spec.mode == "drop":

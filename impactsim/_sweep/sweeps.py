@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from .._model.params import Params
+from .._solver.options import SolverOptions
 from .blocks import _check_finite, _local_devices, _Progress, _warn_failed, compute_block
 from .distributed import _run_on_dask
 from .spec import make_spec
@@ -44,9 +45,10 @@ def sweep(
     progress: bool | None = None,
     on_block: Callable[[int], None] | None = None,
     timeout: float | None = None,
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    max_steps: int = 16384,
+    solver: SolverOptions | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_steps: int | None = None,
 ):
     """Impacts (or drops) over the Cartesian product of 1-D grids, as an `xarray.Dataset`.
 
@@ -73,7 +75,8 @@ def sweep(
     - `on_block`: called with each finished block's index (after it is stored).
     - `timeout`: with `client`, give up (`TimeoutError`) when the blocks are not all done
       within this many seconds; finished blocks stay in `out`. None: wait as long as it takes.
-    - `rtol`, `atol`, `max_steps`: the solver's options (see `impact`).
+    - `solver`, `rtol`, `atol`, `max_steps`: the solver's options (see `impact`; backend
+      "rk").
 
     **Returns:**
 
@@ -90,6 +93,7 @@ def sweep(
         bounces=bounces,
         chunk=chunk,
         devices=devices,
+        solver=solver,
         rtol=rtol,
         atol=atol,
         max_steps=max_steps,
