@@ -24,7 +24,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from impactsim import compiler_options  # noqa: E402
+from impactsim import SolverOptions, compiler_options  # noqa: E402
 from impactsim._inference.fitfile import load_fit_file  # noqa: E402
 from impactsim._inference.problem import _build_problem, _residuals
 
@@ -49,7 +49,7 @@ def main() -> None:
         generators = {args.generator: generators.get(args.generator, package or None)}
     spec = load_fit_file(FIT_FILE)
     problem = _build_problem(
-        spec.data, spec.params, spec.free, spec.shared, spec.priors, 1e-10, 1e-10, 16384,
+        spec.data, spec.params, spec.free, spec.shared, spec.priors, SolverOptions(),
         1e-8, 200,
     )  # fmt: skip
     arrays, _ = problem.arrays()

@@ -43,9 +43,9 @@ def test_field_and_events_equal_each_phase_law(number, clamp):
     rng = np.random.default_rng(number)
     for y in _states(rng, 50, in_contact=number in (1, 2)):
         y = jnp.asarray(y)
-        expected = reference(y if phase.clock is not None else y[:6], (coef, scales))
+        expected = reference(y if phase.clock.extra else y[:6], (coef, scales))
         got = machine_field._field(y, (switches, coef))
-        if phase.clock is None:  # the machine carries the time as a seventh component
+        if not phase.clock.extra:  # the machine carries the time as a seventh component
             assert float(got[6]) == 1.0
             got = got[:6]
         np.testing.assert_allclose(

@@ -13,8 +13,8 @@ from jaxtyping import Array, Float
 from .._experiment.returnmap import ReturnMap
 from .._model.params import Params
 from .coordinates import FIELDS, _dnatural_np, _natural_np, _upper
+from .fit_problem import AbstractFitProblem
 from .least_squares import STATIONARY_CHI2, _settled, _Solution, plain_residuals
-from .problem import _Problem
 from .profiles import Profile, _profile
 
 POOR_RELATIVE_ERROR = 0.5
@@ -73,7 +73,8 @@ class FitResult(eqx.Module):
     residuals: Float[Array, " rows"]
     jacobian: Float[Array, "rows free"]
     profiles: dict
-    _problem: _Problem = eqx.field(static=True, repr=False)
+    # static: hashable by identity (the problems are `eq=False` dataclasses)
+    _problem: AbstractFitProblem = eqx.field(static=True, repr=False)
 
     @property
     def values(self) -> dict[str, float]:
@@ -175,7 +176,7 @@ class FitResult(eqx.Module):
         if p.priors:
             lines.append(f"    chi-square (priors)  = {self.chi2_prior:.6g}")
         if self.loss != "linear":
-            scale = getattr(p, "f_scale", 1.0)
+            scale = p.f_scale
             lines.append(f"    robust loss          = {self.loss} (f_scale = {scale:g} sigma)")
             lines.append(f"    robust cost          = {self.cost:.6g}")
         lines.append(f"    degrees of freedom   = {self.dof}")
@@ -260,7 +261,7 @@ class FitResult(eqx.Module):
         }
 
 
-def _fixed_fields(problem: _Problem) -> list[str]:
+def _fixed_fields(problem: AbstractFitProblem) -> list[str]:
     free = set(problem.entry_field)
     out = []
     for name in FIELDS:
@@ -271,14 +272,14 @@ def _fixed_fields(problem: _Problem) -> list[str]:
     return out
 
 
-def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
+def _finish(problem: AbstractFitProblem, sol: _Solution, z0: np.ndarray) -> FitResult:
     k = len(problem.names)
     n = problem.num_points()
     z = np.asarray(sol.z)
     r_min = np.asarray(sol.residuals)  # as minimised (differs for a robust loss)
     r = r_min.copy()  # plain weighted residuals
-    loss = getattr(problem, "loss", "linear")
-    r[:n] = plain_residuals(r_min[:n], loss, getattr(problem, "f_scale", 1.0))
+    loss = problem.loss
+    r[:n] = plain_residuals(r_min[:n], loss, problem.f_scale)
     J = np.asarray(sol.jacobian)
     code = int(sol.code)
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(r_min)) and np.all(np.isfinite(J))):
@@ -338,7 +339,7 @@ def _finish(problem: _Problem, sol: _Solution, z0: np.ndarray) -> FitResult:
         chi2=chi2,
         chi2_prior=chi2_prior,
         cost=cost,
-        loss=getattr(problem, "loss", "linear"),
+        loss=problem.loss,
         dof=dof,
         num_data=n,
         iterations=int(sol.steps),

@@ -24,11 +24,11 @@ from .._experiment.returnmap import ReturnMap
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.autodiff import batch_jvp
-from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper, to_unconstrained
+from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper
+from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
 from .least_squares import LOSSES, _Solution, _solve, residual_noise, robust_residuals
 
 POINT_BUCKET = 16  # data points are padded to a multiple of this (one compilation)
-ENTRY_BUCKET = 4  # free entries are padded to a multiple of this
 _STATIC_OPTIONS = ("geometry", "clamp", "drag", "bridge")
 
 
@@ -102,8 +102,8 @@ def _residuals(z, args):
     return jnp.concatenate([robust, prior])
 
 
-@dataclasses.dataclass
-class _Problem:
+@dataclasses.dataclass(eq=False)  # hashable by identity: a FitResult holds it as static
+class _Problem(AbstractFitProblem):
     """A fit stated in host terms: data sets, base parameters, which entries are free."""
 
     sets: tuple[str, ...]
@@ -227,13 +227,6 @@ class _Problem:
             return 1.0 / np.asarray(rm.sigma)
         # no sigma: one common scale (the covariance is then scaled by the reduced chi^2)
         return np.full(len(rm), 1.0 / np.mean(np.abs(np.asarray(self.data[s].E_next)) + 1e-30))
-
-    def z_start(self, start: Mapping[str, float]) -> np.ndarray:
-        k_pad = -(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET
-        z = np.zeros(k_pad)
-        for e, name in enumerate(self.names):
-            z[e] = to_unconstrained(self.entry_field[e], start[name])
-        return z
 
     def solve(self, z0: np.ndarray, held: Mapping[str, float] | None = None) -> _Solution:
         arrays, _ = self.arrays(held)

@@ -30,11 +30,12 @@ from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
-from .coordinates import FIELDS, _as_prior, _natural, _upper, to_unconstrained
+from .coordinates import FIELDS, _as_prior, _natural, _upper
+from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
 from .least_squares import _solve, residual_noise
-from .problem import ENTRY_BUCKET, driven_fields
+from .problem import driven_fields
 
 FRAME_BUCKET = 64  # fitted frames are padded to a multiple of this (one compilation)
 NUISANCE = ("H0", "t0")
@@ -109,8 +110,8 @@ def _track_residuals(z, args):
     return jnp.concatenate([arrays.weight * (model - arrays.s), prior])
 
 
-@dataclasses.dataclass
-class _TrackProblem:
+@dataclasses.dataclass(eq=False)  # hashable by identity: a FitResult holds it as static
+class _TrackProblem(AbstractFitProblem):
     """A trajectory fit in host terms (the interface `FitResult` and `_finish` use)."""
 
     track: Track
@@ -199,13 +200,6 @@ class _TrackProblem:
     # fixed nuisance values (set by fit_trajectory)
     H0: float = 0.0
     t0: float = 0.0
-
-    def z_start(self, start: Mapping[str, float]) -> np.ndarray:
-        k_pad = -(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET
-        z = np.zeros(k_pad)
-        for e, name in enumerate(self.names):
-            z[e] = to_unconstrained(name, start[name])
-        return z
 
     def solve(self, z0, held=None):
         arrays, _ = self.arrays(held)

@@ -3,6 +3,9 @@ independent variables (other than time) that keep its solution smooth."""
 
 from __future__ import annotations
 
+import abc
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -29,7 +32,36 @@ class Scales(eqx.Module):
         return cls(L=L, V=V, E=E, accel=time_unit / (V * ms), power=time_unit / E)
 
 
-class QuarticClock(eqx.Module):
+class AbstractClock(eqx.Module):
+    """The independent variable a phase is integrated in, and how it runs against time.
+
+    `extra`: whether the clock carries one extra state component (so that the scaled
+    field stays autonomous); `time(sigma, extra)` is the scaled time at clock value sigma,
+    `rates(y, args)` the pair (dt / d sigma, d extra / d sigma).
+    """
+
+    extra: ClassVar[bool] = True
+
+    @abc.abstractmethod
+    def time(self, sigma, extra): ...
+
+    @abc.abstractmethod
+    def rates(self, y, args): ...
+
+
+class TimeClock(AbstractClock):
+    """Time itself: no extra component."""
+
+    extra: ClassVar[bool] = False
+
+    def time(self, sigma, extra):
+        return sigma
+
+    def rates(self, y, args):
+        return 1.0, None
+
+
+class QuarticClock(AbstractClock):
     """Integrate in sigma with t = sigma^4 / (c + sigma^3) (scaled time).
 
     Why: the contact damping grows like xi^(1/4) ~ t^(1/4) from touch, so the contact
@@ -53,7 +85,7 @@ class QuarticClock(eqx.Module):
         return cube * (4 * self.c + cube) / (self.c + cube) ** 2, 1.0
 
 
-class GapClock(eqx.Module):
+class GapClock(AbstractClock):
     """Integrate in tau with dt / d tau = (s + delta) / L (a Sundman transformation).
 
     Why: lubrication, -6 pi eta Rs^2 v / (s + delta), has no scale but the distance to

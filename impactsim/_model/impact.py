@@ -29,6 +29,7 @@ from .._core.results import (
     range_result,
 )
 from .._solver.autodiff import jacobian_jvp
+from .._solver.event_integrators import DiffraxDopri8, FusedDopri8
 from .._solver.options import SolverOptions, rk_only, solver_options
 from . import forces
 from .conditions import REST_FLOOR
@@ -153,8 +154,10 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, solver: SolverOptions)
     coef = Coefficients.from_params(params)
     v_floor = V_FLOOR * v_in
     bridge = params.Vt > 0
-    backend = {"rk-phases": "rk", "diffrax": "diffrax"}[solver.backend]
-    opts = dict(rtol=solver.rtol, atol=solver.atol, max_steps=solver.max_steps, backend=backend)
+    integrator = {"rk-phases": FusedDopri8(), "diffrax": DiffraxDopri8()}[solver.backend]
+    opts = dict(
+        rtol=solver.rtol, atol=solver.atol, max_steps=solver.max_steps, integrator=integrator
+    )
     false = jnp.zeros((), bool)
 
     # 1. Approach through the film (skipped when there is none: the impact starts at s = 0).

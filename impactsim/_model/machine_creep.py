@@ -12,6 +12,7 @@ import numpy as np
 
 from .._core.results import RESULTS
 from .._solver.batching import run_on_active
+from .._solver.event_integrators import ExtrapolatedEuler
 from .clocks import Scales
 from .machine_field import DONE
 from .machine_state import _Problem, _State
@@ -67,7 +68,7 @@ def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) 
         film, v_in, coef, v_floor = inputs
         return run_phase(
             APPROACH_CREEP, film, -v_in, coef, film, v_in, v_floor, ~active,
-            **solver, backend="stiff", t1=problem.t_max,
+            **solver, integrator=ExtrapolatedEuler(), t1=problem.t_max,
         )  # fmt: skip
 
     # under `vmap`, on the creeping members alone (`batching.run_on_active`)

@@ -15,9 +15,8 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._core.results import RESULTS
 from .._core.types import Scalar, ScalarLike
-from .._solver.integrator import integrate_to_event
-from .._solver.stiff import integrate_to_event_stiff
-from .clocks import GapClock, QuarticClock, Scales
+from .._solver.event_integrators import AbstractEventIntegrator, FusedDopri8
+from .clocks import AbstractClock, GapClock, QuarticClock, Scales, TimeClock
 from .conditions import (
     EventCondition,
     at_rest,
@@ -52,11 +51,14 @@ class PhaseEnd(eqx.Module):
     result: RESULTS  # successful: an event (or the skip flag) ended it, not t1 or max_steps
 
 
+_TIME, _FUSED = TimeClock(), FusedDopri8()  # the defaults: time itself, the fused Dopri8
+
+
 class Phase(eqx.Module):
     """One phase: its force law and its events (condition, direction) in priority order.
 
     `direction`: True fires on an up-crossing through zero, False on a down-crossing.
-    `clock`: the independent variable the phase is integrated in (None: time itself).
+    `clock`: the independent variable the phase is integrated in (an `AbstractClock`).
     `h0`: the first trial step, in that variable.
     """
 
@@ -64,14 +66,14 @@ class Phase(eqx.Module):
     law: ForceLaw = eqx.field(static=True)
     conditions: tuple[EventCondition, ...] = eqx.field(static=True)
     directions: tuple[bool, ...] = eqx.field(static=True)
-    clock: QuarticClock | GapClock | None = eqx.field(static=True, default=None)
+    clock: AbstractClock = eqx.field(static=True, default=_TIME)
     h0: float = eqx.field(static=True, default=1e-3)
 
 
-def scaled_field(law, clock: QuarticClock | GapClock | None = None):
+def scaled_field(law, clock: AbstractClock = _TIME):
     """The phase's ODE in scaled variables: y = (s/L, v/V, losses / (ms V^2)[, extra]).
 
-    With a `clock` the independent variable is the clock's, and the clock carries one extra
+    The independent variable is the `clock`'s; a clock other than time carries one extra
     component (sigma or t) so that the field stays autonomous.
     """
 
@@ -80,7 +82,7 @@ def scaled_field(law, clock: QuarticClock | GapClock | None = None):
         s, v = y[0] * scales.L, y[1] * scales.V
         force, power = law(s, v, coef)
         rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
-        if clock is None:
+        if not clock.extra:
             return rates
         dt_dsigma, d_extra = clock.rates(y, args)
         return jnp.concatenate([dt_dsigma * rates, jnp.reshape(d_extra, (1,)).astype(y.dtype)])
@@ -96,47 +98,6 @@ def _scaled_condition(condition):
     return fn
 
 
-# the integrators of one phase (`run_phase`): the fused Dopri8, diffrax's, and the stiff one
-PHASE_BACKENDS = ("rk", "diffrax", "stiff")
-
-
-def _solve_diffrax(field, y0, args, conditions, directions, skip, rtol, atol, max_steps, t1):
-    """The same phase through `diffrax.diffeqsolve` (Dopri8, events by bisection)."""
-    import diffrax  # only this backend needs it (importing it costs a new process ~1 s)
-
-    from .._solver.root_finding import EventBisection
-
-    event = diffrax.Event(
-        tuple(lambda t, y, args, c=c, **kw: c(y, args[0]) for c in conditions)
-        + (lambda t, y, args, **kw: args[1],),
-        root_finder=EventBisection(rtol=1e-13, atol=1e-13),
-        direction=tuple(directions) + (None,),
-    )
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(lambda t, y, a: field(y, a[0])),
-        diffrax.Dopri8(),
-        t0=0.0,
-        t1=t1,
-        dt0=None,
-        y0=y0,
-        args=(args, skip),
-        event=event,
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        adjoint=diffrax.ForwardMode(),
-        max_steps=max_steps,
-        throw=False,
-    )
-    fired = list(sol.event_mask[: len(conditions)])
-    ok = (sol.result == diffrax.RESULTS.event_occurred) & jnp.any(jnp.stack(sol.event_mask))
-    budget = RESULTS.where(
-        sol.result == diffrax.RESULTS.max_steps_reached,
-        RESULTS.max_steps_reached,
-        RESULTS.time_budget_reached,
-    )
-    result = RESULTS.where(ok, RESULTS.successful, budget)
-    return sol.ts[-1], sol.ys[-1], fired, sol.stats["num_steps"], result
-
-
 def run_phase(
     phase: Phase,
     s0: ScalarLike,
@@ -150,9 +111,8 @@ def run_phase(
     rtol: float,
     atol: float,
     max_steps: int,
-    backend: str = "rk",
+    integrator: AbstractEventIntegrator = _FUSED,
     t1: float = 1e6,
-    looped: bool = False,
 ) -> PhaseEnd:
     """Integrate `phase` from gap `s0` and speed `v0` until one of its events fires.
 
@@ -166,43 +126,37 @@ def run_phase(
     - `skip`: if True the phase ends before its first step (a masked batch member).
     - `rtol`, `atol`: solver tolerances on the scaled state.
     - `max_steps`: step budget; `t1`: time budget in units of L / V.
-    - `backend`: `"rk"` (the fused integrator), `"diffrax"` (`diffeqsolve`) or `"stiff"`
-      (`stiff.integrate_to_event_stiff`, for a phase in time whose field depends on the
-      gap and the speed only, as `APPROACH_CREEP`).
-    - `looped`: `"rk"` only: the Runge-Kutta stages in a loop (a small program, slower).
+    - `integrator`: an `AbstractEventIntegrator`: `FusedDopri8` (the fused integrator),
+      `DiffraxDopri8` (`diffeqsolve`) or `ExtrapolatedEuler` (the stiff integrator, for a
+      phase in time whose field depends on the gap and the speed only, as
+      `APPROACH_CREEP`).
     """
     scales = Scales.of(L, V, coef.ms)
     zero = jnp.zeros_like(s0)
-    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero] + [zero] * (phase.clock is not None))
+    if integrator.in_time_only and phase.clock.extra:
+        raise ValueError(f"{type(integrator).__name__} integrates in time (TimeClock)")
+    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero] + [zero] * phase.clock.extra)
     field = scaled_field(phase.law, phase.clock)
     conditions = [_scaled_condition(c) for c in phase.conditions]
     args = (coef, scales, v_floor)
-    problem = (field, y0, args, conditions, phase.directions, skip)
-    if backend == "rk":
-        t, y, fired, steps, result = integrate_to_event(
-            *problem,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            h0=phase.h0,
-            t_max=t1,  # sigma >= t: a budget in t is one in sigma
-            looped=looped,
-        )
-    elif backend == "diffrax":
-        t, y, fired, steps, result = _solve_diffrax(*problem, rtol, atol, max_steps, t1)
-    elif backend == "stiff":
-        if phase.clock is not None:
-            raise ValueError("the stiff integrator integrates in time (clock=None)")
-        t, y, fired, steps, result = integrate_to_event_stiff(
-            *problem, rtol=rtol, atol=atol, max_steps=max_steps, h0=phase.h0, t_max=t1
-        )
-    else:
-        raise ValueError(f"backend must be one of {PHASE_BACKENDS}, got {backend!r}")
+    t, y, fired, steps, result = integrator.integrate(
+        field,
+        y0,
+        args,
+        conditions,
+        phase.directions,
+        skip,
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
+        h0=phase.h0,
+        t_max=t1,  # sigma >= t: a budget in t is one in sigma
+    )
     return PhaseEnd(
         s=y[0] * L,
         v=y[1] * V,
         losses=y[2:6] * scales.E,
-        duration=(t if phase.clock is None else phase.clock.time(t, y[-1])) * L / V,
+        duration=phase.clock.time(t, y[-1]) * L / V,
         fired=tuple(fired),
         num_steps=steps,
         result=result,

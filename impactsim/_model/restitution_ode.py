@@ -14,6 +14,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .._core.ranges import EPS_MIN
 from .._core.results import RESULTS
+from .._solver.event_integrators import FusedDopri8
 from .laws import Coefficients
 from .phases import CONTACT_CLAMPED, CONTACT_UNCLAMPED, run_phase
 from .restitution import _DEGREE, _PIECES, alpha_closed_form
@@ -47,7 +48,7 @@ def restitution_of_alpha(
     phase = CONTACT_CLAMPED if clamp else CONTACT_UNCLAMPED
     end = run_phase(
         phase, zero, -one, unit, one, one, zero, jnp.zeros((), bool),
-        rtol=rtol, atol=rtol, max_steps=4096, t1=200.0, looped=True,
+        rtol=rtol, atol=rtol, max_steps=4096, t1=200.0, integrator=FusedDopri8(looped=True),
     )  # fmt: skip
     # Without the clamp an overdamped contact (alpha >= sqrt 5) never lets go: no event.
     let_go = (end.result == RESULTS.successful) & end.fired[0]

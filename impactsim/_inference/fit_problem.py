@@ -1,0 +1,79 @@
+"""What a fit problem provides to the solver, the result and the profiles: the interface
+that the return-map problem (`problem._Problem`) and the trajectory problem
+(`trajectory_fit._TrackProblem`) implement, so that `fit_result._finish`, `FitResult` and
+`profiles` need not know which one they hold."""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+
+import numpy as np
+
+from .coordinates import Prior, to_unconstrained
+
+ENTRY_BUCKET = 4  # free entries are padded to a multiple of this (one compilation)
+
+
+class AbstractFitProblem(abc.ABC):
+    """A fit in host terms. The implementations are dataclasses with these attributes:
+
+    - `sets`: the data sets' names; `data`, `params`: the data and base `Params` by set;
+    - `names`: the label of each free entry (`"eps"`, `"Vt[water]"`, `"H0"`);
+      `entry_field`: the field (or nuisance) each drives; `entry_sets`: the sets it acts on;
+    - `priors`: Gaussian priors by entry label; `absolute_sigma`: whether the data's sigma
+      is taken as known;
+    - `tol`, `max_steps`: the solver's tolerance and step budget;
+    - `loss`, `f_scale`: the robust loss and its scale (least squares by default);
+    - `no_gradient_message`: what a fit that finds no gradient says.
+    """
+
+    sets: tuple[str, ...]
+    data: dict
+    params: dict
+    names: tuple[str, ...]
+    entry_field: tuple[str, ...]
+    entry_sets: tuple[tuple[str, ...], ...]
+    priors: dict[str, Prior]
+    absolute_sigma: bool
+    tol: float
+    max_steps: int
+    loss: str = "linear"
+    f_scale: float = 1.0
+    no_gradient_message: str
+
+    @abc.abstractmethod
+    def num_points(self) -> int:
+        """The number of data points (rows of residuals before the priors)."""
+
+    @abc.abstractmethod
+    def padded_points(self) -> int:
+        """`num_points`, padded to the problem's bucket (one compilation per bucket)."""
+
+    @abc.abstractmethod
+    def arrays(self, held: Mapping[str, float] | None = None):
+        """The compiled residuals' inputs, with the entries in `held` fixed at the given
+        natural values; returns `(arrays, free)`, `free` the mask of free entries."""
+
+    @abc.abstractmethod
+    def solve(self, z0: np.ndarray, held: Mapping[str, float] | None = None):
+        """Levenberg-Marquardt from `z0` (unconstrained coordinates): a `_Solution`."""
+
+    @abc.abstractmethod
+    def model_values(self, data_residuals: np.ndarray) -> np.ndarray:
+        """The model at the data points, from the weighted residuals."""
+
+    @abc.abstractmethod
+    def model_note(self, model: np.ndarray) -> str:
+        """A remark on the model values for the fit's message ("" if none)."""
+
+    @abc.abstractmethod
+    def fitted(self, best: np.ndarray, model: np.ndarray) -> tuple[dict, dict]:
+        """The fitted `Params` and the model values, by data set."""
+
+    def z_start(self, start: Mapping[str, float]) -> np.ndarray:
+        """The free vector (padded to the entry bucket) at the natural values `start`."""
+        z = np.zeros(-(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET)
+        for e, name in enumerate(self.names):
+            z[e] = to_unconstrained(self.entry_field[e], start[name])
+        return z
