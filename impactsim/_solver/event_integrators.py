@@ -44,23 +44,10 @@ class FusedDopri8(AbstractEventIntegrator):
 
     looped: bool = eqx.field(static=True, default=False)
 
-    def integrate(
-        self, field, y0, args, conditions, directions, skip, *, rtol, atol, max_steps, h0, t_max
-    ):
-        return integrate_to_event(
-            field,
-            y0,
-            args,
-            conditions,
-            directions,
-            skip,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            h0=h0,
-            t_max=t_max,
-            looped=self.looped,
-        )
+    def integrate(self, field, y0, args, conditions, directions, skip, **budget):
+        # budget: rtol, atol, max_steps, h0, t_max
+        problem = (field, y0, args, conditions, directions, skip)
+        return integrate_to_event(*problem, **budget, looped=self.looped)
 
 
 class DiffraxDopri8(AbstractEventIntegrator):
@@ -110,19 +97,5 @@ class ExtrapolatedEuler(AbstractEventIntegrator):
 
     in_time_only: ClassVar[bool] = True
 
-    def integrate(
-        self, field, y0, args, conditions, directions, skip, *, rtol, atol, max_steps, h0, t_max
-    ):
-        return integrate_to_event_stiff(
-            field,
-            y0,
-            args,
-            conditions,
-            directions,
-            skip,
-            rtol=rtol,
-            atol=atol,
-            max_steps=max_steps,
-            h0=h0,
-            t_max=t_max,
-        )
+    def integrate(self, field, y0, args, conditions, directions, skip, **budget):
+        return integrate_to_event_stiff(field, y0, args, conditions, directions, skip, **budget)
