@@ -133,12 +133,14 @@ def test_solver_options_are_one_validated_hashable_value():
     for bad, match in [
         (dict(rtol=0.0), "rtol"),
         (dict(atol=float("nan")), "atol"),
-        (dict(rtol=True), "rtol"),
         (dict(max_steps=0), "max_steps"),
-        (dict(max_steps=10.0), "max_steps"),
         (dict(backend="euler"), "backend"),
     ]:
         with pytest.raises(ValueError, match=match):
+            im.SolverOptions(**bad)
+    # wrong types (under the suite's runtime type checker, its TypeError comes first)
+    for bad, match in [(dict(rtol=True), "rtol"), (dict(max_steps=10.0), "max_steps")]:
+        with pytest.raises(TypeError, match=match):
             im.SolverOptions(**bad)
     with pytest.raises(TypeError, match="SolverOptions"):
         im.impact(im.Params(), 0.5, solver={"rtol": 1e-9})

@@ -332,7 +332,7 @@ def test_bad_options():
         apex_energies(t, s, PARAMS, margin=float("nan"))
     with pytest.raises(ValueError, match="min_frames"):
         apex_energies(t, s, PARAMS, min_frames=2)
-    with pytest.raises(ValueError, match="min_frames"):
+    with pytest.raises(TypeError, match="min_frames"):  # a wrong type is a TypeError
         apex_energies(t, s, PARAMS, min_frames=4.0)
     with pytest.raises(ValueError, match="sphere-plate"):
         apex_energies(t, s, Params(geometry="sphere-sphere"))

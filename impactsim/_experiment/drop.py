@@ -58,33 +58,33 @@ class DropResult(eqx.Module):
     After a capture, times stay at the capture.
     """
 
-    E: Float[Array, "*batch bounces_plus_1"]
-    t_apex: Float[Array, "*batch bounces_plus_1"]
-    t_impact: Float[Array, "*batch bounces"]
+    E: Float[ArrayLike, "*batch bounces_plus_1"]
+    t_apex: Float[ArrayLike, "*batch bounces_plus_1"]
+    t_impact: Float[ArrayLike, "*batch bounces"]
     impacts: ImpactResult
-    happened: Bool[Array, "*batch bounces"]
-    stuck: Bool[Array, "*batch bounces"]
-    loss_air_fall: Float[Array, "*batch bounces"]
-    loss_air_rise: Float[Array, "*batch bounces"]
+    happened: Bool[ArrayLike, "*batch bounces"]
+    stuck: Bool[ArrayLike, "*batch bounces"]
+    loss_air_fall: Float[ArrayLike, "*batch bounces"]
+    loss_air_rise: Float[ArrayLike, "*batch bounces"]
     result: RESULTS
 
     @property
-    def num_impacts(self) -> Int[Array, "*batch"]:
+    def num_impacts(self) -> Int[ArrayLike, "*batch"]:
         return array_module(self.happened).sum(self.happened, axis=-1)
 
     @property
-    def captured(self) -> Bool[Array, "*batch"]:
+    def captured(self) -> Bool[ArrayLike, "*batch"]:
         return array_module(self.stuck).any(self.stuck, axis=-1)
 
     @property
-    def loss_per_bounce(self) -> dict[str, Float[Array, "*batch bounces"]]:
+    def loss_per_bounce(self) -> dict[str, Float[ArrayLike, "*batch bounces"]]:
         """Energy lost from apex n to apex n + 1, by channel (the flights' air included)."""
         losses = self.impacts.losses()
         losses["air"] = losses["air"] + self.loss_air_fall + self.loss_air_rise
         return losses
 
     @property
-    def ledger_residual(self) -> Float[Array, "*batch bounces"]:
+    def ledger_residual(self) -> Float[ArrayLike, "*batch bounces"]:
         """(E_n - E_{n+1} - losses) / E_n for each completed bounce (0 elsewhere)."""
         lost = sum(self.loss_per_bounce.values())
         E_n, E_next = self.E[..., :-1], self.E[..., 1:]
@@ -193,7 +193,9 @@ def prepare_drop(params, H0, bounces, solver, flight, segments=False):
 
 
 @eqx.filter_jit
-def drop_program(params: Params, H0, bounces: int, opts: DropOptions) -> DropResult:
+def drop_program(
+    params: Params, H0, bounces: int, opts: DropOptions
+) -> DropResult | tuple[DropResult, dict]:
     bad_height = ~(jnp.isfinite(H0) & (H0 > params.h_film))
     inputs = fail_where(bad_height, RESULTS.below_film, range_result(params))
     runs = inputs == RESULTS.successful  # bad inputs: every bounce is skipped

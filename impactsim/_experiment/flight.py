@@ -15,7 +15,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Int
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._core.results import RESULTS, check_result, fail_where
 from .._core.types import Batched
@@ -41,14 +41,14 @@ def _small(x, xp=jnp):
     return small, xp.where(small, 1.0, x)  # a safe argument for the direct branch
 
 
-def phi1(x: ArrayLike, xp=jnp) -> Batched:
+def phi1(x: ArrayLike, xp=jnp) -> Float[ArrayLike, "*batch"]:
     """(1 - exp(-x)) / x, 1 at x = 0. `xp=numpy` evaluates it on the host."""
     small, xs = _small(x, xp)
     series = _series(x, [1.0, -1 / 2, 1 / 6, -1 / 24, 1 / 120, -1 / 720])
     return xp.where(small, series, -xp.expm1(-xs) / xs)
 
 
-def phi2(x: ArrayLike, xp=jnp) -> Batched:
+def phi2(x: ArrayLike, xp=jnp) -> Float[ArrayLike, "*batch"]:
     """(x - 1 + exp(-x)) / x^2, 1/2 at x = 0. `xp=numpy` evaluates it on the host."""
     small, xs = _small(x, xp)
     series = _series(x, [1 / 2, -1 / 6, 1 / 24, -1 / 120, 1 / 720, -1 / 5040, 1 / 40320])
@@ -69,7 +69,9 @@ def _log1p_remainder(u, xp=jnp):
     return xp.where(small, series, (us - xp.log1p(us)) / us**2)
 
 
-def stokes_apex_height(k: ArrayLike, g: ArrayLike, v0: ArrayLike, xp=jnp) -> Batched:
+def stokes_apex_height(
+    k: ArrayLike, g: ArrayLike, v0: ArrayLike, xp=jnp
+) -> Float[ArrayLike, "*batch"]:
     """Height gained rising from speed v0 under gravity g and Stokes drag rate k:
     (v0^2 / g) (u - ln(1 + u)) / u^2, u = k v0 / g. `xp=numpy` evaluates it on the host."""
     return v0**2 / g * _log1p_remainder(k * v0 / g, xp)
@@ -233,7 +235,7 @@ def _rise(
             jnp.abs(u) < _SERIES_BELOW, lost_fraction, 0.5 - _log1p_remainder(u)
         )
         loss = m * v0**2 * lost_fraction
-        steps = jnp.zeros((), jnp.int32)
+        steps = jnp.zeros(jnp.shape(height), jnp.int32)  # one per member, like the others
         return FlightEnd(height, jnp.zeros_like(height), duration, loss, steps, gravity)
 
     def integrate(params, v0, skip):
@@ -308,7 +310,7 @@ def _fall(
         duration = jnp.where(falls, _fall_time(k, g, H_safe), 0.0)
         speed = g * duration * phi1(k * duration)
         loss = m * g * H - 0.5 * m * speed**2
-        steps = jnp.zeros((), jnp.int32)
+        steps = jnp.zeros(jnp.shape(speed), jnp.int32)  # one per member, like the others
         return FlightEnd(H + 0.0 * speed, speed, duration, loss, steps, gravity)
 
     def integrate(params, H, skip):

@@ -33,11 +33,11 @@ REQUIRED_COLUMNS = ("E_n", "E_next")
 MIN_POINTS = 3
 
 
-def _as_float_array(x) -> Float[Array, ...]:
+def _as_float_array(x) -> Float[Array, "*shape"]:
     return jnp.asarray(x, dtype=jnp.float64)
 
 
-def _as_optional_float_array(x) -> Float[Array, ...] | None:
+def _as_optional_float_array(x) -> Float[Array, "*shape"] | None:
     return None if x is None else _as_float_array(x)
 
 

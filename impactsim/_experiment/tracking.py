@@ -39,7 +39,7 @@ _THIRD_DIFFERENCE_GAIN = math.sqrt(20.0)  # std of (1, -3, 3, -1) applied to whi
 
 def check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(min_frames, bool) or not isinstance(min_frames, int | np.integer):
-        raise ValueError(f"min_frames must be an int, got {min_frames!r}")
+        raise TypeError(f"min_frames must be an int, got {min_frames!r}")
     if min_frames < MIN_FRAMES:
         raise ValueError(
             f"min_frames = {min_frames} must be at least {MIN_FRAMES} "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import typing
 
 import equinox as eqx
 import jax
@@ -120,6 +121,9 @@ def _levenberg_marquardt():
     """
     import optimistix as optx
 
+    # not type-checked: optimistix annotates rtol and atol as float, and the fits pass traced
+    # scalars, so that one compiled solve serves every tolerance
+    @typing.no_type_check
     class LevenbergMarquardt(optx.LevenbergMarquardt):
         def terminate(self, fn, y, args, options, state, tags):
             done, result = super().terminate(fn, y, args, options, state, tags)

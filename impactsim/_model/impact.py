@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Bool, Float, Int
+from jaxtyping import ArrayLike, Bool, Float, Int
 
 from .._compile import aot
 from .._core.results import (
@@ -54,7 +54,8 @@ CHANNELS = ("dry", "cap", "visc", "air")
 
 
 class ImpactResult(eqx.Module):
-    """The outcome of one impact, with every joule booked to its channel.
+    """The outcome of one impact, with every joule booked to its channel (arrays, or numpy
+    arrays and numbers once taken to the host).
 
     **Fields:**
 
@@ -73,39 +74,39 @@ class ImpactResult(eqx.Module):
       other fields are meaningless); one per batch member.
     """
 
-    v_in: Float[Array, "*batch"]
-    v_out: Float[Array, "*batch"]
-    E_in: Float[Array, "*batch"]
-    E_out: Float[Array, "*batch"]
-    loss_dry: Float[Array, "*batch"]
-    loss_cap: Float[Array, "*batch"]
-    loss_visc: Float[Array, "*batch"]
-    loss_air: Float[Array, "*batch"]
-    t_contact: Float[Array, "*batch"]
-    t_end: Float[Array, "*batch"]
-    s_end: Float[Array, "*batch"]
-    stuck: Bool[Array, "*batch"]
-    num_steps: Int[Array, "*batch"]
+    v_in: Float[ArrayLike, "*batch"]
+    v_out: Float[ArrayLike, "*batch"]
+    E_in: Float[ArrayLike, "*batch"]
+    E_out: Float[ArrayLike, "*batch"]
+    loss_dry: Float[ArrayLike, "*batch"]
+    loss_cap: Float[ArrayLike, "*batch"]
+    loss_visc: Float[ArrayLike, "*batch"]
+    loss_air: Float[ArrayLike, "*batch"]
+    t_contact: Float[ArrayLike, "*batch"]
+    t_end: Float[ArrayLike, "*batch"]
+    s_end: Float[ArrayLike, "*batch"]
+    stuck: Bool[ArrayLike, "*batch"]
+    num_steps: Int[ArrayLike, "*batch"]
     result: RESULTS
 
     @property
-    def loss_total(self) -> Float[Array, "*batch"]:
+    def loss_total(self) -> Float[ArrayLike, "*batch"]:
         return self.loss_dry + self.loss_cap + self.loss_visc + self.loss_air
 
     @property
-    def ledger_residual(self) -> Float[Array, "*batch"]:
+    def ledger_residual(self) -> Float[ArrayLike, "*batch"]:
         """(E_in - E_out - sum of losses) / E_in: zero up to solver tolerance."""
         xp = array_module(self.E_in)
         E_in = xp.where(self.E_in > 0, self.E_in, 1.0)  # 0 for masked drop entries
         return (self.E_in - self.E_out - self.loss_total) / E_in
 
     @property
-    def eps_eff(self) -> Float[Array, "*batch"]:
+    def eps_eff(self) -> Float[ArrayLike, "*batch"]:
         """Effective restitution v_out / v_in."""
         xp = array_module(self.v_in)
         return self.v_out / xp.where(self.v_in > 0, self.v_in, 1.0)
 
-    def losses(self) -> dict[str, Float[Array, "*batch"]]:
+    def losses(self) -> dict[str, Float[ArrayLike, "*batch"]]:
         return {name: getattr(self, f"loss_{name}") for name in CHANNELS}
 
 
@@ -128,6 +129,7 @@ def _impact_floats(
     (time, s, v), units and duration of every phase, in the order of `SEGMENT_PHASES` (what
     `trajectory` needs to sample positions inside it). `creep`: as for `run_machine`.
     """
+    v_in = jnp.asarray(v_in, jnp.float64)
     inputs = _input_result(params, v_in)
     masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
     if solver.backend == "rk":
@@ -328,6 +330,7 @@ def impact_with_segments(
     For sampling positions inside an impact (`trajectory`): traceable, but without the
     custom JVP of `impact`, so use `impact` for derivatives.
     """
+    v_in = jnp.asarray(v_in, jnp.float64)
     out, seg = _impact_floats(
         params, v_in, rk_only(solver, "impact_with_segments"), True, masked, creep
     )

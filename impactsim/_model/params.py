@@ -19,7 +19,7 @@ DRAG_LAWS = ("stokes", "schiller-naumann")
 BRIDGE_MODELS = ("static",)
 
 
-def _as_float(x) -> Float[Array, ...]:
+def _as_float(x) -> Float[Array, "*shape"]:
     return jnp.asarray(x, dtype=jnp.float64)
 
 

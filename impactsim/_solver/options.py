@@ -40,15 +40,14 @@ class SolverOptions(eqx.Module):
     def __check_init__(self):
         for name in ("rtol", "atol"):
             value = getattr(self, name)
-            if not (
-                isinstance(value, int | float)
-                and not isinstance(value, bool)
-                and 0 < value < 1
-                and math.isfinite(value)
-            ):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise TypeError(f"{name} must be a float, got {value!r}")
+            if not (0 < value < 1 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a float in (0, 1), got {value!r}")
         steps = self.max_steps
-        if not (isinstance(steps, int) and not isinstance(steps, bool) and steps > 0):
+        if isinstance(steps, bool) or not isinstance(steps, int):
+            raise TypeError(f"max_steps must be an int, got {steps!r}")
+        if steps <= 0:
             raise ValueError(f"max_steps must be a positive int, got {steps!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
