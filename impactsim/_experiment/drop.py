@@ -58,14 +58,14 @@ class DropResult(eqx.Module):
     After a capture, times stay at the capture.
     """
 
-    E: Float[ArrayLike, "*batch bounces_plus_1"]
-    t_apex: Float[ArrayLike, "*batch bounces_plus_1"]
-    t_impact: Float[ArrayLike, "*batch bounces"]
+    E: Float[Array, "*batch bounces_plus_1"]
+    t_apex: Float[Array, "*batch bounces_plus_1"]
+    t_impact: Float[Array, "*batch bounces"]
     impacts: ImpactResult
-    happened: Bool[ArrayLike, "*batch bounces"]
-    stuck: Bool[ArrayLike, "*batch bounces"]
-    loss_air_fall: Float[ArrayLike, "*batch bounces"]
-    loss_air_rise: Float[ArrayLike, "*batch bounces"]
+    happened: Bool[Array, "*batch bounces"]
+    stuck: Bool[Array, "*batch bounces"]
+    loss_air_fall: Float[Array, "*batch bounces"]
+    loss_air_rise: Float[Array, "*batch bounces"]
     result: RESULTS
 
     @property

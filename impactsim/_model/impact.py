@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .._compile import aot
 from .._core.results import (
@@ -54,8 +54,8 @@ CHANNELS = ("dry", "cap", "visc", "air")
 
 
 class ImpactResult(eqx.Module):
-    """The outcome of one impact, with every joule booked to its channel (arrays, or numpy
-    arrays and numbers once taken to the host).
+    """The outcome of one impact, with every joule booked to its channel (its properties
+    also work on a result taken to the host, `jax.tree.map(np.asarray, result)`).
 
     **Fields:**
 
@@ -74,19 +74,19 @@ class ImpactResult(eqx.Module):
       other fields are meaningless); one per batch member.
     """
 
-    v_in: Float[ArrayLike, "*batch"]
-    v_out: Float[ArrayLike, "*batch"]
-    E_in: Float[ArrayLike, "*batch"]
-    E_out: Float[ArrayLike, "*batch"]
-    loss_dry: Float[ArrayLike, "*batch"]
-    loss_cap: Float[ArrayLike, "*batch"]
-    loss_visc: Float[ArrayLike, "*batch"]
-    loss_air: Float[ArrayLike, "*batch"]
-    t_contact: Float[ArrayLike, "*batch"]
-    t_end: Float[ArrayLike, "*batch"]
-    s_end: Float[ArrayLike, "*batch"]
-    stuck: Bool[ArrayLike, "*batch"]
-    num_steps: Int[ArrayLike, "*batch"]
+    v_in: Float[Array, "*batch"]
+    v_out: Float[Array, "*batch"]
+    E_in: Float[Array, "*batch"]
+    E_out: Float[Array, "*batch"]
+    loss_dry: Float[Array, "*batch"]
+    loss_cap: Float[Array, "*batch"]
+    loss_visc: Float[Array, "*batch"]
+    loss_air: Float[Array, "*batch"]
+    t_contact: Float[Array, "*batch"]
+    t_end: Float[Array, "*batch"]
+    s_end: Float[Array, "*batch"]
+    stuck: Bool[Array, "*batch"]
+    num_steps: Int[Array, "*batch"]
     result: RESULTS
 
     @property
