@@ -21,10 +21,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, PyTree
 
 # A batch of N runs the work in blocks of ceil(N / BLOCKS_PER_BATCH) members: 1 % of active
-# members costs a sixteenth of the batch's loop; a batch where every member is active runs
-# 16 blocks, the same work in total, each block long enough that the per-operation overhead
-# of a small loop stays small (N = 10^4: 625 members a block).
-BLOCKS_PER_BATCH = 16
+# members costs a 32nd of the batch's loop; a batch where every member is active runs 32
+# blocks, the same work in total, each block long enough that the per-operation overhead
+# of a small loop stays small (N = 10^4: 313 members a block). At 16 blocks, 1 % creeping
+# cost a batch of 10^4 2.08x one without a film (benchmarks/README.md).
+BLOCKS_PER_BATCH = 32
 
 
 def run_on_active(
