@@ -4,12 +4,11 @@ The runs are split over three files so that pytest-xdist (`--dist loadfile`) can
 different workers: each starts a fresh process that compiles from an empty cache, and in one
 file they held one worker for ~11 minutes."""
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from helpers import fresh_env, run_python
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
@@ -29,15 +28,7 @@ def run_benchmark(script, arguments, expected, tmp_path):
     """Run `script` with `arguments`; it must succeed and print `expected`."""
     if script == "bench_workers.py":
         pytest.importorskip("distributed")
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "IMPACTSIM_"))}
-    env["IMPACTSIM_CACHE_DIR"] = str(tmp_path / "cache")  # never the user's own cache
-    out = subprocess.run(
-        [sys.executable, str(BENCHMARKS / script), *arguments.split()],
-        cwd=BENCHMARKS.parent,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert expected in out.stdout, out.stdout[-3000:]
+    env = fresh_env(IMPACTSIM_CACHE_DIR=str(tmp_path / "cache"))  # never the user's own cache
+    args = [str(BENCHMARKS / script), *arguments.split()]
+    stdout = run_python(args, env, timeout=900, cwd=BENCHMARKS.parent)
+    assert expected in stdout, stdout[-3000:]

@@ -1,15 +1,15 @@
 """The persistent compilation cache: on by default, movable, off on request, and a second
 process loads the impact instead of compiling it."""
 
-import json
 import os
-import subprocess
 import sys
 import textwrap
 
 import pytest
 
 from impactsim._compile import cache
+
+from helpers import fresh_env, last_json, run_python
 
 SCRIPT = textwrap.dedent(
     """
@@ -30,13 +30,7 @@ SCRIPT = textwrap.dedent(
 
 
 def _run(env_changes: dict, script: str = SCRIPT) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "IMPACTSIM_"))}
-    env.update(env_changes)
-    out = subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600
-    )
-    assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return last_json(run_python(["-c", script], fresh_env(**env_changes)))
 
 
 def test_a_second_process_loads_the_impact_from_the_cache(tmp_path):
@@ -67,16 +61,9 @@ def test_cache_command_shows_and_clears(tmp_path):
         "from impactsim.cli import main; main(['cache', 'info']); main(['cache', 'clear']); "
         "main(['cache', 'info']); print('null')"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", script],
-        env={**os.environ, **env},
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert "1 programs" in proc.stdout and "0 programs" in proc.stdout
-    assert "removed 1" in proc.stdout
+    stdout = run_python(["-c", script], {**os.environ, **env}, timeout=120)
+    assert "1 programs" in stdout and "0 programs" in stdout
+    assert "removed 1" in stdout
     assert not any(tmp_path.iterdir())
 
 

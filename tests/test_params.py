@@ -2,8 +2,6 @@
 
 import math
 import os
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +9,8 @@ import pytest
 
 import impactsim as im
 from impactsim._model.params import FIELD_RANGES
+
+from helpers import run_python
 
 BAD_VALUES = {
     "R": [0.0, -1e-3],
@@ -108,10 +108,8 @@ def test_float32_is_refused_with_a_clear_error():
         "except RuntimeError as e:\n"
         "    print('refused:', e)\n"
     )
-    env = {**os.environ, "IMPACTSIM_CACHE_DIR": "off"}
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    assert run.returncode == 0, run.stderr
-    assert "refused: impactsim needs float64" in run.stdout
+    stdout = run_python(["-c", code], {**os.environ, "IMPACTSIM_CACHE_DIR": "off"})
+    assert "refused: impactsim needs float64" in stdout
 
 
 def test_solver_options_are_one_validated_hashable_value():

@@ -7,12 +7,9 @@ Every impact sweep here has the same swept names, outputs and block size, so the
 file compiles the sweep program once (`_program` is cached per definition and size).
 """
 
-import json
 import logging
 import os
 import signal
-import subprocess
-import sys
 import textwrap
 import tracemalloc
 
@@ -24,6 +21,8 @@ import impactsim as im
 from impactsim._model.impact import CHANNELS
 from impactsim._sweep import blocks as sweep_module
 from impactsim._sweep.sweeps import make_spec, sweep
+
+from helpers import last_json, run_python
 
 xr = pytest.importorskip("xarray")
 pytest.importorskip("zarr")
@@ -191,11 +190,7 @@ print(json.dumps({name: ds[name].values.astype(float).tolist() for name in ds.da
 def test_four_forced_devices_equal_one(reference):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     code = textwrap.dedent(FORCED_DEVICES).replace("VOLUMES", repr(VOLUMES.tolist()))
-    proc = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    four = json.loads(proc.stdout.strip().splitlines()[-1])
+    four = last_json(run_python(["-c", code], env))
     # to rounding, not bitwise: XLA may vectorise a quarter of the batch differently
     # (one element of 640 once differed by one ulp)
     for name in reference.data_vars:
