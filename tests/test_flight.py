@@ -7,11 +7,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import impactsim as im
-
-# strong drag (a 50 um grain) through weak (the 1 mm bead) to none
 from impactsim._experiment import flight
 from impactsim._model import closed_forms
 
+import reference
+
+# strong drag (a 50 um grain) through weak (the 1 mm bead) to none
 CASES = [im.Params(R=5e-5), im.Params(R=3e-4), im.Params(), im.Params(eta_air=0.0)]
 
 
@@ -179,3 +180,74 @@ def test_degenerate_flights_are_not_nan():
         flight.rise(im.Params(geometry="sphere-sphere"), 0.5)
     with pytest.raises(Exception, match="gravity"):
         flight.rise(p.replace(g=0.0), 0.5)
+
+
+def _scipy_path(p, s0, v0, t):
+    """(s, v) at time t of a flight from (s0, v0) under gravity and the drag law of `p`, by
+    scipy DOP853 with the reference model's own drag law (an independent reference)."""
+    c = reference._constants(p, alpha=0.0)
+    m, g = 4.0 / 3.0 * np.pi * float(p.R) ** 3 * float(p.rho), float(p.g)
+
+    def rhs(_, y):
+        return [y[1], -g + reference._air(c, y[1]) / m]
+
+    sol = solve_ivp(rhs, (0, t), [s0, v0], method="DOP853", rtol=1e-13, atol=1e-16)
+    return sol.y[0, -1], sol.y[1, -1]
+
+
+@pytest.mark.parametrize("drag", ["stokes", "schiller-naumann"])
+def test_integrated_path_against_scipy_and_the_closed_form(drag):
+    p = im.Params(drag=drag)
+    starts = [(0.02, 0.0, 0.0), (0.02, 0.0, 0.05), (1e-4, 0.55, 0.03), (1e-4, 0.55, 0.11)]
+    s0, v0, t = (jnp.asarray(x) for x in zip(*starts))
+    s, v, ok = jax.vmap(lambda *x: flight.integrated_path(p, *x))(s0, v0, t)
+    assert bool(jnp.all(ok))
+    for i, (s_start, v_start, t_end) in enumerate(starts):
+        s_ref, v_ref = _scipy_path(p, s_start, v_start, t_end)
+        # the solver holds the error to its tolerance of the flight's scales (its units)
+        height = s_start + v_start**2 / (2 * float(p.g))
+        assert float(s[i]) == pytest.approx(s_ref, abs=1e-9 * height)
+        assert float(v[i]) == pytest.approx(v_ref, abs=1e-9 * np.sqrt(2 * float(p.g) * height))
+    if drag == "stokes":
+        closed_s, _ = flight.stokes_path(p, s0, v0, t)
+        np.testing.assert_allclose(s, closed_s, rtol=1e-10, atol=1e-14)
+
+        # forward-mode derivatives (what the fits take) against the closed form's
+        def gap(eta_air, v0, path):
+            return path(p.replace(eta_air=eta_air), 1e-4, v0, 0.03)[0]
+
+        integrated = jax.jacfwd(gap, argnums=(0, 1))(p.eta_air, 0.55, flight.integrated_path)
+        closed = jax.jacfwd(gap, argnums=(0, 1))(p.eta_air, 0.55, flight.stokes_path)
+        np.testing.assert_allclose(integrated, closed, rtol=1e-8)
+
+
+def test_the_users_tolerances_reach_integrated_flights():
+    p = im.Params(drag="schiller-naumann")
+    tight = flight.rise(p, jnp.float64(0.6), rtol=1e-12, atol=1e-12)
+    loose = flight.rise(p, jnp.float64(0.6), rtol=1e-6, atol=1e-6)
+    assert int(loose.num_steps) < int(tight.num_steps)
+    assert float(loose.height) == pytest.approx(float(tight.height), rel=1e-5)
+    assert float(loose.height) != float(tight.height)
+    # a drop hands its solver's tolerances to its flights: the first fall (no impact
+    # before it) differs between them, each within its tolerance of scipy's
+    H = 0.02
+    falls = [im.drop(p, H, 1, rtol=r, atol=r) for r in (1e-6, 1e-12)]
+    durations = [float(d.t_impact[0]) for d in falls]
+    assert durations[0] != durations[1]
+    c = reference._constants(p, alpha=0.0)
+    m, g = 4.0 / 3.0 * np.pi * float(p.R) ** 3 * float(p.rho), float(p.g)
+    event = lambda t, y: y[0]  # noqa: E731
+    event.terminal, event.direction = True, -1
+    sol = solve_ivp(
+        lambda _, y: [y[1], -g + reference._air(c, y[1]) / m],
+        (0, 10),
+        [H - float(p.h_film), 0.0],
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-16,
+        events=event,
+    )
+    for duration, r in zip(durations, (1e-6, 1e-12)):
+        assert duration == pytest.approx(sol.t_events[0][0], rel=max(100 * r, 1e-9))
+    with pytest.raises(ValueError, match="rtol"):
+        flight.rise(p, 0.6, rtol=0.0)

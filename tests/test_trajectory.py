@@ -32,7 +32,8 @@ def test_sampled_phases_end_where_the_next_one_starts():
         ends = []
         for i in active:
             s0, v0, L, V = (float(seg[k][n, i]) for k in ("s0", "v0", "L", "V"))
-            s, v = _sample(SEGMENT_PHASES[i].law, coef, s0, v0, L, V, seg["duration"][n, i : i + 1])
+            duration = seg["duration"][n, i : i + 1]
+            s, v = _sample(SEGMENT_PHASES[i].law, coef, s0, v0, L, V, duration, im.SolverOptions())
             ends.append((float(s[0]), float(v[0]), L, V))
         starts = [(float(seg["s0"][n, i]), float(seg["v0"][n, i])) for i in active[1:]]
         starts.append((float(p.s_c), float(d.impacts.v_out[n])))

@@ -94,7 +94,7 @@ class DropResult(eqx.Module):
 
 
 class DropOptions(eqx.Module):
-    solver: SolverOptions = eqx.field(static=True)  # the impacts' (and flights' max_steps)
+    solver: SolverOptions = eqx.field(static=True)  # the impacts' and the integrated flights'
     flight: str = eqx.field(static=True)
     segments: bool = eqx.field(static=True, default=False)  # also return impact phases
     # False: impacts without their custom JVP (forward mode only), for a caller that puts
@@ -114,7 +114,8 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
     m, g = params.m, params.g
     height = apex - params.h_film
     falls = alive & (height > 0)
-    flight = dict(method=opts.flight, max_steps=opts.solver.max_steps)
+    budget = dict(max_steps=opts.solver.max_steps, rtol=opts.solver.rtol, atol=opts.solver.atol)
+    flight = dict(method=opts.flight, **budget)
     down = _fall(params, jnp.where(falls, height, 1.0), skip=~falls, **flight)
     v_in = jnp.where(falls, down.speed, v_spare)
     solver = dict(solver=opts.solver, creep=opts.creep)
@@ -254,7 +255,7 @@ def drop(
     - `bounces`: the number of impacts to simulate (a static int; entries after a capture
       are masked).
     - `solver`, `rtol`, `atol`, `max_steps`: the impact solver's options (see `impact`;
-      backend "rk"); `max_steps` is also the step budget of integrated flights.
+      backend "rk"); they are also the step budget and the tolerances of integrated flights.
     - `flight`: `"auto"` (closed-form flights for Stokes drag, integrated for
       Schiller-Naumann), `"closed-form"` or `"integrated"`.
     - `throw`: raise `SimulationError` if an impact or flight failed; with `False`, or

@@ -19,9 +19,10 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._core.results import RESULTS, check_result, fail_where
 from .._core.types import Batched
-from .._model.laws import Coefficients
+from .._model.clocks import Scales
+from .._model.laws import Coefficients, flight_law
 from .._model.params import Params
-from .._model.phases import FALL, RISE, run_phase
+from .._model.phases import FALL, RISE, run_phase, scaled_field
 from .._solver.autodiff import jacobian_jvp
 
 METHODS = ("auto", "closed-form", "integrated")
@@ -99,6 +100,55 @@ def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike):
     return s, v
 
 
+def integrated_path(
+    params: Params,
+    s0: ArrayLike,
+    v0: ArrayLike,
+    t: ArrayLike,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_steps: int = 4096,
+):
+    """Gap and speed at time `t` >= 0 of a flight from gap `s0` and speed `v0`, its drag
+    law (`params.drag`, any) integrated: what `stokes_path` gives in closed form for Stokes
+    drag. Each (s0, v0, t) is its own solve (diffrax's Dopri8 in the flight's units, its
+    adjoint forward-mode, as the fits differentiate), so it vmaps over frames.
+
+    **Returns:**
+
+    `(s, v, ok)` [m, m/s]: `ok` is False where the solve spent `max_steps`.
+    """
+    import diffrax  # at trace time only (importing it costs a new process ~0.6 s)
+
+    coef = Coefficients.for_flight(params)
+    # units: the flight's height scale (start gap plus the rise its speed allows)
+    L = jnp.abs(s0) + v0**2 / (2.0 * params.g) + 1e-6
+    V = jnp.sqrt(2.0 * params.g * L)
+    scales = Scales.of(L, V, coef.ms)
+    field = scaled_field(flight_law)
+    zero = 0.0 * L
+    y0 = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero])
+    # a frame at the start itself: a vanishing interval (diffrax's first step needs t1 > t0)
+    duration = jnp.maximum(t / (L / V), 1e-12)
+    solution = diffrax.diffeqsolve(
+        diffrax.ODETerm(lambda tau, y, args: field(y, args)),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=duration,
+        dt0=None,
+        y0=y0,
+        args=(coef, scales, 0.0),
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps,
+        adjoint=diffrax.ForwardMode(),
+        throw=False,
+    )
+    ok = solution.result == diffrax.RESULTS.successful
+    return solution.ys[-1, 0] * L, solution.ys[-1, 1] * V, ok
+
+
 class FlightEnd(eqx.Module):
     """One half-flight: a rise from rupture to the apex, or a fall from the apex.
 
@@ -161,7 +211,6 @@ def _integrated(integrate, params: Params, x, skip):
 
 # A fine grain at terminal speed is stiff for Dopri8 (724 steps for a 5 um grain's fall,
 # ~13 for 50 um): `max_steps` bounds it, and the flight raises past it.
-_TOLERANCES = dict(rtol=1e-10, atol=1e-10)
 
 
 def _check_gravity(params: Params, what: str) -> RESULTS:
@@ -175,11 +224,14 @@ def _check_gravity(params: Params, what: str) -> RESULTS:
     return RESULTS.where(jnp.all(g > 0), RESULTS.successful, RESULTS.no_gravity)
 
 
-def _flight(name: str, solve, params: Params, x, method, skip, max_steps, throw) -> FlightEnd:
+def _flight(name: str, solve, params: Params, x, method, skip, solver, throw) -> FlightEnd:
     """A flight with its options checked on the host, raised from its result if `throw`."""
     method = _check_method(params, method)
     _check_gravity(params, name)
-    end = solve(params, x, method=method, skip=skip, max_steps=max_steps)
+    for key in ("rtol", "atol"):
+        if not solver[key] > 0:
+            raise ValueError(f"{name}: {key} = {solver[key]!r} must be > 0")
+    end = solve(params, x, method=method, skip=skip, **solver)
     if throw:
         check_result(end.result, name)
     return end
@@ -192,6 +244,8 @@ def rise(
     method: str = "auto",
     skip: ArrayLike = False,
     max_steps: int = 4096,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
     throw: bool = True,
 ) -> FlightEnd:
     """Rise from speed `v0` > 0 (upwards) to the apex, under gravity and air drag.
@@ -206,10 +260,11 @@ def rise(
     - `method`: `"auto"` (closed form for Stokes drag, integrated otherwise),
       `"closed-form"` or `"integrated"`.
     - `skip`: integrated only: end before the first step (a masked batch member).
-    - `max_steps`: integrated only: the step budget.
+    - `max_steps`, `rtol`, `atol`: integrated only: the step budget and the tolerances.
     - `throw`: raise `SimulationError` if the flight failed (else see `FlightEnd.result`).
     """
-    return _flight("rise", _rise, params, v0, method, skip, max_steps, throw)
+    solver = dict(max_steps=max_steps, rtol=rtol, atol=atol)
+    return _flight("rise", _rise, params, v0, method, skip, solver, throw)
 
 
 @eqx.filter_jit
@@ -220,6 +275,8 @@ def _rise(
     method: str = "auto",
     skip: ArrayLike = False,
     max_steps: int = 4096,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
 ) -> FlightEnd:
     """`rise` inside the program: the failure, if any, in `FlightEnd.result`."""
     method = _check_method(params, method)
@@ -240,7 +297,7 @@ def _rise(
 
     def integrate(params, v0, skip):
         coef, L = Coefficients.for_flight(params), v0**2 / (2 * params.g)
-        solver = dict(max_steps=max_steps, **_TOLERANCES)
+        solver = dict(max_steps=max_steps, rtol=rtol, atol=atol)
         return run_phase(RISE, 0.0 * v0, v0, coef, L, v0, 0.0 * v0, skip, **solver)
 
     end, steps, ok = _integrated(integrate, params, v0, skip)
@@ -275,6 +332,8 @@ def fall(
     method: str = "auto",
     skip: ArrayLike = False,
     max_steps: int = 4096,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
     throw: bool = True,
 ) -> FlightEnd:
     """Fall from rest through a height `H` > 0, under gravity and air drag.
@@ -286,9 +345,10 @@ def fall(
 
     - `params`: a `Params` (sphere on a plate, g > 0).
     - `H`: the height to fall [m] (the closed form also takes 0: no fall).
-    - `method`, `skip`, `max_steps`, `throw`: as for `rise`.
+    - `method`, `skip`, `max_steps`, `rtol`, `atol`, `throw`: as for `rise`.
     """
-    return _flight("fall", _fall, params, H, method, skip, max_steps, throw)
+    solver = dict(max_steps=max_steps, rtol=rtol, atol=atol)
+    return _flight("fall", _fall, params, H, method, skip, solver, throw)
 
 
 @eqx.filter_jit
@@ -299,6 +359,8 @@ def _fall(
     method: str = "auto",
     skip: ArrayLike = False,
     max_steps: int = 4096,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
 ) -> FlightEnd:
     method = _check_method(params, method)
     gravity = _check_gravity(params, "fall")
@@ -315,7 +377,7 @@ def _fall(
 
     def integrate(params, H, skip):
         coef, V = Coefficients.for_flight(params), jnp.sqrt(2 * params.g * H)
-        solver = dict(max_steps=max_steps, **_TOLERANCES)
+        solver = dict(max_steps=max_steps, rtol=rtol, atol=atol)
         return run_phase(FALL, H, 0.0 * H, coef, H, V, 0.0 * H, skip, **solver)
 
     no_height = ~(H > 0) & ~jnp.asarray(skip, bool)

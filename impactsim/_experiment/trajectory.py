@@ -56,8 +56,9 @@ _CHUNK = 64  # frames per sampler call (a fixed shape: one compilation)
 
 
 @eqx.filter_jit
-def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts):
-    """(s, v) of law `_LAWS[law_index]` at times `ts` >= 0 (sorted) from (s0, v0)."""
+def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts, rtol, atol):
+    """(s, v) of law `_LAWS[law_index]` at times `ts` >= 0 (sorted) from (s0, v0), at the
+    drop's tolerances (Python floats: static)."""
     import diffrax  # at trace time only (importing it costs a new process ~0.6 s)
 
     scales = Scales.of(L, V, coef.ms)
@@ -77,13 +78,13 @@ def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts):
         y0=y0,
         args=(coef, scales, 0.0),
         saveat=diffrax.SaveAt(ts=scaled_ts),
-        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         max_steps=1_000_000,
     )
     return sol.ys[:, 0] * L, sol.ys[:, 1] * V
 
 
-def _sample(law, coef, s0, v0, L, V, dt):
+def _sample(law, coef, s0, v0, L, V, dt, solver: SolverOptions):
     """Evaluate a segment of force law `law` at the offsets `dt` (numpy, sorted, >= 0).
 
     Each chunk restarts from the segment's start, so chunks are independent solves of the
@@ -96,7 +97,12 @@ def _sample(law, coef, s0, v0, L, V, dt):
         padded = np.full(_CHUNK, part[-1])
         padded[: len(part)] = part
         s, v = _integrate_law(
-            index, coef, *(jnp.float64(x) for x in (s0, v0, L, V)), jnp.asarray(padded)
+            index,
+            coef,
+            *(jnp.float64(x) for x in (s0, v0, L, V)),
+            jnp.asarray(padded),
+            solver.rtol,
+            solver.atol,
         )
         s_out[lo : lo + len(part)] = np.asarray(s)[: len(part)]
         v_out[lo : lo + len(part)] = np.asarray(v)[: len(part)]
@@ -159,7 +165,8 @@ def trajectory(
             if method == "closed-form":
                 s, v = stokes_path(params, s0, v0, jnp.asarray(dt))
                 return np.asarray(s), np.asarray(v)
-            return _sample(flight_law, coef_flight, s0, v0, max(abs(s0), 1e-6), 1.0, dt)
+            L = max(abs(s0), 1e-6)
+            return _sample(flight_law, coef_flight, s0, v0, L, 1.0, dt, request[3].solver)
 
         pieces.append((SEGMENTS.index("flight"), start, end, evaluate))
 
@@ -174,7 +181,7 @@ def trajectory(
             args = tuple(float(seg[k][n, i]) for k in ("s0", "v0", "L", "V"))
 
             def evaluate(dt, law=phase.law, args=args):
-                return _sample(law, coef_impact, *args, dt)
+                return _sample(law, coef_impact, *args, dt, request[3].solver)
 
             code = SEGMENTS.index(phase.name)
             pieces.append((code, start, start + float(seg["duration"][n, i]), evaluate))

@@ -3,7 +3,8 @@
 The return-map route (`apex_energies`, then `fit_return_map`) condenses each flight into one
 apex energy. `fit_trajectory` instead fits every tracked frame of the free flights with the
 simulated drop: the drop (`drop`, differentiable) gives each flight's start, and the frame is
-evaluated there by the Stokes closed form. The release height H0 and the release time t0
+evaluated there by the Stokes closed form, or, for another drag law, by integrating that law
+from the flight's start to the frame. The release height H0 and the release time t0
 are fitted along with the physics (nuisance parameters). Frames near the plate (at or
 below max(s_c, h_film) plus 3 noise sigma, where the impact and the bridge act) are left
 out (by default below twice the starting s_c plus 3 sigma).
@@ -19,13 +20,14 @@ import math
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._core.results import RESULTS
 from .._experiment.drop import DropOptions, check_drop_params, check_options, drop_program
-from .._experiment.flight import stokes_path
+from .._experiment.flight import _check_method, integrated_path, stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
@@ -65,11 +67,13 @@ class _TrackArrays(eqx.Module):
     prior_inv_sd: Float[Array, " entries"]
 
 
-def _flight_frames(params: Params, result, H0, tau):
+def _flight_frames(params: Params, result, H0, tau, opts: DropOptions):
     """The gap at times `tau` after the release, in the drop's flights.
 
     A frame before the release shows the grain held at H0; one inside an impact (left out
-    of the fit) gets h_film.
+    of the fit) gets h_film. The flights are those of the drop (`opts.flight`): the Stokes
+    closed form, or the drag law integrated from the flight's start to each frame at the
+    solver's tolerances.
     """
     m_g = params.m * params.g
     rupture = result.t_impact + result.impacts.t_end
@@ -78,12 +82,20 @@ def _flight_frames(params: Params, result, H0, tau):
     bounce = jnp.clip(j // 3, 0, result.t_impact.shape[0] - 1)
     part = j % 3
     apex = result.E[bounce] / m_g
-    falling, _ = stokes_path(params, apex, 0.0, tau - result.t_apex[bounce])
-    rising, _ = stokes_path(
-        params, result.impacts.s_end[bounce], result.impacts.v_out[bounce], tau - rupture[bounce]
-    )
-    s = jnp.where(part == 0, falling, jnp.where(part == 2, rising, params.h_film))
-    return jnp.where(j < 0, H0, s)
+    # falling from the apex (part 0) or rising from the rupture (part 2): one flight each
+    rises = part == 2
+    s0 = jnp.where(rises, result.impacts.s_end[bounce], apex)
+    v0 = jnp.where(rises, result.impacts.v_out[bounce], 0.0)
+    since = jnp.maximum(tau - jnp.where(rises, rupture[bounce], result.t_apex[bounce]), 0.0)
+    if _check_method(params, opts.flight) == "closed-form":
+        flown, _ = stokes_path(params, s0, v0, since)
+        ok = True
+    else:
+        solver = dict(rtol=opts.solver.rtol, atol=opts.solver.atol, max_steps=opts.solver.max_steps)
+        flown, _, ok = jax.vmap(lambda *x: integrated_path(params, *x, **solver))(s0, v0, since)
+        ok = jnp.all(ok | (part == 1) | (j < 0))
+    s = jnp.where(part == 1, params.h_film, flown)
+    return jnp.where(j < 0, H0, s), ok
 
 
 def _track_residuals(z, args):
@@ -103,9 +115,9 @@ def _track_residuals(z, args):
     H0 = pick(arrays.nuisance_entry[0], arrays.nuisance_base[0])
     t0 = pick(arrays.nuisance_entry[1], arrays.nuisance_base[1])
     result = drop_program(params, H0, bounces, opts)
-    model = _flight_frames(params, result, H0, arrays.t - t0)
+    model, flown = _flight_frames(params, result, H0, arrays.t - t0, opts)
     # a failed simulation at this trial point: NaN residuals, so the step is rejected
-    model = jnp.where(result.result == RESULTS.successful, model, jnp.nan)
+    model = jnp.where((result.result == RESULTS.successful) & flown, model, jnp.nan)
     prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
     return jnp.concatenate([arrays.weight * (model - arrays.s), prior])
 
