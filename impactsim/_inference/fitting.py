@@ -55,7 +55,9 @@ def fit_return_map(
     **Arguments:**
 
     - `data`: a `ReturnMap`, or a mapping `{name: ReturnMap}` for a global fit. `sigma`
-      weights the residuals; without it the errors are scaled by the reduced chi^2.
+      weights the residuals; without it every point of every set weighs alike (one unknown
+      noise for all the data) and the errors are scaled by the reduced chi^2. Either every
+      set has sigma or none has.
     - `params`: the starting and fixed values: a `Params` (default `Params()`), or a
       mapping `{name: Params}` (one per data set, e.g. one per liquid).
     - `free`: the fields to fit; every other field stays fixed at `params`.

@@ -225,8 +225,12 @@ class _Problem(AbstractFitProblem):
         rm = self.data[s]
         if rm.sigma is not None:
             return 1.0 / np.asarray(rm.sigma)
-        # no sigma: one common scale (the covariance is then scaled by the reduced chi^2)
-        return np.full(len(rm), 1.0 / np.mean(np.abs(np.asarray(self.data[s].E_next)) + 1e-30))
+        # no sigma: every point of every set weighed alike (ordinary least squares, one
+        # unknown noise for all, the covariance scaled by the reduced chi^2), by one common
+        # scale, the mean |E_next| over all sets. A scale per set, its own mean, would
+        # assume each set's noise grows with its energies, and weigh a set of low drops up
+        everything = np.concatenate([np.abs(np.asarray(self.data[t].E_next)) for t in self.sets])
+        return np.full(len(rm), 1.0 / (np.mean(everything) + 1e-30))
 
     def solve(self, z0: np.ndarray, held: Mapping[str, float] | None = None) -> _Solution:
         arrays, _ = self.arrays(held)
