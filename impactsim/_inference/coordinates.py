@@ -62,20 +62,23 @@ def _natural(z, hi):
 
 
 def _natural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    with np.errstate(over="ignore"):
-        sig = 1.0 / (1.0 + np.exp(-z))
-        finite = np.isfinite(hi)
-        mapped = np.where(finite, np.where(finite, hi, 1.0) * sig, np.exp(z))
-        return np.where(np.isnan(hi), z, mapped)
+    """`_natural` on the host, clipped as the model clips (reported values are the model's)."""
+    clipped = np.clip(z, -Z_LIMIT, Z_LIMIT)
+    sig = 1.0 / (1.0 + np.exp(-clipped))
+    finite = np.isfinite(hi)
+    mapped = np.where(finite, np.where(finite, hi, 1.0) * sig, np.exp(clipped))
+    return np.where(np.isnan(hi), z, mapped)
 
 
 def _dnatural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """dp/dz of `_natural`."""
-    with np.errstate(over="ignore"):
-        sig = 1.0 / (1.0 + np.exp(-z))
-        finite = np.isfinite(hi)
-        mapped = np.where(finite, np.where(finite, hi, 1.0) * sig * (1 - sig), np.exp(z))
-        return np.where(np.isnan(hi), 1.0, mapped)
+    """dp/dz of `_natural`: zero past the clip, where the model does not move with z (so
+    a parameter run into its clip carries no information, as the model's Jacobian says)."""
+    clipped = np.clip(z, -Z_LIMIT, Z_LIMIT)
+    sig = 1.0 / (1.0 + np.exp(-clipped))
+    finite = np.isfinite(hi)
+    mapped = np.where(finite, np.where(finite, hi, 1.0) * sig * (1 - sig), np.exp(clipped))
+    mapped = np.where(np.abs(z) <= Z_LIMIT, mapped, 0.0)
+    return np.where(np.isnan(hi), 1.0, mapped)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -326,7 +326,11 @@ def _finish(problem: AbstractFitProblem, sol: _Solution, z0: np.ndarray) -> FitR
     hi = np.array([_upper(f) for f in problem.entry_field])
     best = _natural_np(z[:k], hi)
     d = _dnatural_np(z[:k], hi)
-    covariance = cov_z * np.outer(d, d)
+    # dp/dz as the model has it (zero past the clip, where cov_z is infinite): nothing is
+    # known there of the parameter, so its variance is infinite, not inf * 0
+    outer = np.outer(d, d)
+    with np.errstate(invalid="ignore"):
+        covariance = np.where(np.isinf(cov_z) & (outer == 0), np.inf, cov_z * outer)
     stderr_log = np.where(np.isinf(hi), np.sqrt(np.diag(cov_z)), np.nan)
     fitted, model_by_set = problem.fitted(best, model)
     return FitResult(
