@@ -18,7 +18,13 @@ import pytest
 
 import impactsim as im
 from impactsim._experiment.tracking import noise_estimate
-from impactsim._inference.coordinates import to_unconstrained
+from impactsim._inference.coordinates import (
+    Z_LIMIT,
+    _dnatural_np,
+    _natural,
+    _natural_np,
+    to_unconstrained,
+)
 from impactsim._inference.fit_result import FitError
 from impactsim._inference.fitfile import load_fit_file
 from impactsim._inference.fitting import fit_return_map
@@ -186,6 +192,42 @@ def test_global_fit_shares_eps_between_liquids(clean_maps):
     assert both.stderr["eps"] == pytest.approx(1 / math.sqrt(sum(w.values())), rel=0.1)
     assert set(both.params) == {"water", "oil"}
     assert float(both.params["oil"].eta) == 0.01
+
+
+def test_reported_values_and_derivatives_use_the_models_clipped_transform():
+    """The host's p(z) and dp/dz (values and covariances of a fit) are the model's own,
+    `_natural` with z clipped to +-Z_LIMIT, checked against it and its JAX derivative; past
+    the clip a log-mapped Vt was reported exp(z) (150x the model's value at z = 35)."""
+    z = np.array([-45.0, -31.0, -29.5, -3.0, 0.0, 2.0, 29.5, 31.0, 35.0, 45.0])
+    for hi in (math.inf, 1.0, math.pi / 2, math.nan):
+        his = np.full(z.shape, hi)
+        model = np.asarray(_natural(jnp.asarray(z), jnp.asarray(his)))
+        np.testing.assert_allclose(_natural_np(z, his), model, rtol=1e-14)
+        slope = jax.vmap(jax.grad(lambda x, h=hi: _natural(x, jnp.asarray(h))))(jnp.asarray(z))
+        np.testing.assert_allclose(_dnatural_np(z, his), np.asarray(slope), rtol=1e-12, atol=0)
+    assert _natural_np(np.array([35.0]), np.array([math.inf]))[0] == math.exp(Z_LIMIT)
+
+
+def test_a_global_fit_without_sigma_weighs_every_point_alike(clean_maps):
+    """The stated rule: without sigma, one unknown noise for every point of every set, so
+    the fit is the one with any common sigma, its errors scaled by sqrt(reduced chi^2).
+    (A scale per set, each set's own mean energy, weighed the water's lower energies up.)"""
+    high = 3.0 * OIL_E[::2]  # oil dropped from higher: the sets' mean energies differ 4x
+    weighted = {
+        "water": noisy(WATER_E[::2], clean_maps["water"][::2], seed=31),
+        "oil": noisy(high, np.asarray(im.return_map(OIL, high)), seed=32),
+    }
+    bare = {k: im.ReturnMap(d.E_n, d.E_next) for k, d in weighted.items()}
+    args = ({"water": WATER, "oil": OIL}, ("eps", "Vt"))
+    known = fit_return_map(weighted, *args, shared=("eps",), profiles=())
+    unknown = fit_return_map(bare, *args, shared=("eps",), profiles=())
+    assert not unknown.absolute_sigma and known.absolute_sigma
+    for name in known.names:
+        assert unknown.values[name] == pytest.approx(known.values[name], rel=1e-7)
+        scaled = known.stderr[name] * math.sqrt(known.redchi)
+        assert unknown.stderr[name] == pytest.approx(scaled, rel=1e-5)
+    with pytest.raises(ValueError, match="every data set has sigma or none"):
+        fit_return_map({"water": weighted["water"], "oil": bare["oil"]}, *args)
 
 
 @pytest.mark.parametrize("loss", ["linear", "soft_l1", "huber", "cauchy"])
@@ -377,6 +419,22 @@ def test_trajectory_fit_agrees_with_the_return_map_route(record):
     assert abs(direct.values["t0"]) < 3 * direct.stderr["t0"]
     assert "H0" in direct.report() and "t0" in direct.report()
     assert not any(w.startswith("t0") for w in direct.warnings())  # an offset: no rel. error
+
+
+def test_trajectory_fit_flies_the_drag_law_the_params_ask_for():
+    # a SYNTHETIC record of a bead under Schiller-Naumann drag (Re ~ 80 at 0.6 m/s, where it
+    # drags ~4x Stokes): its flights are ~8 um off Stokes's, more than the noise. Fitted with
+    # the closed form whatever `drag` said, eps came out 25 sigma low (0.8171 against 0.82)
+    truth = im.Params(drag="schiller-naumann")
+    traj = im.trajectory(truth, 0.02, 4)
+    rng = np.random.default_rng(7)
+    t, s = np.asarray(traj.t), np.asarray(traj.s) + NOISE * rng.standard_normal(traj.s.shape)
+    start = truth.replace(eps=0.75, Vt=0.15)
+    fit = fit_trajectory(t, s, start, ("eps", "Vt"), sigma=NOISE, profiles=())
+    assert fit.converged and fit.redchi < 1.5
+    for name in ("eps", "Vt"):
+        assert abs(fit.values[name] - float(getattr(truth, name))) < 3 * fit.stderr[name]
+    assert fit.values["H0"] == pytest.approx(0.02, abs=3 * fit.stderr["H0"])
 
 
 def test_trajectory_fit_rejects_bad_records():
