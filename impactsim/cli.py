@@ -18,6 +18,8 @@ from ._model.impact import impact
 from ._model.params import FIELD_RANGES, Params
 from .report import channel_table, drop_table
 
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
 
 def _parse_sets(items: list[str]) -> dict:
     changes = {}
@@ -32,11 +34,17 @@ def _parse_sets(items: list[str]) -> dict:
             except ValueError:
                 raise SystemExit(f"--set {name}: {value!r} is not a number") from None
         elif name == "clamp":
-            changes[name] = value.strip().lower() in ("1", "true", "yes", "on")
+            word = value.strip().lower()
+            if word not in _TRUE + _FALSE:
+                raise SystemExit(
+                    f"--set clamp: {value!r} is not a yes or no ({', '.join(_TRUE + _FALSE)})"
+                )
+            changes[name] = word in _TRUE
         elif name in ("geometry", "drag", "bridge"):
             changes[name] = value.strip()
         else:
-            raise SystemExit(f"--set: unknown parameter {name!r}; known: {sorted(FIELD_RANGES)}")
+            known = sorted(FIELD_RANGES) + ["bridge", "clamp", "drag", "geometry"]
+            raise SystemExit(f"--set: unknown parameter {name!r}; known: {known}")
     return changes
 
 

@@ -31,12 +31,21 @@ def test_reproduce_prints_both_impacts_and_the_paper_forms(capsys):
         (["impact", "--v-in", "-1"], "v_in"),
         (["impact", "--v-in", "0.6", "--set", "colour=red"], "unknown parameter"),
         (["impact", "--v-in", "0.6", "--set", "eps"], "NAME=VALUE"),
+        (["impact", "--v-in", "0.6", "--set", "clamp=maybe"], "not a yes or no"),
+        (["impact", "--v-in", "0.6", "--set", "eps=abc"], "not a number"),
     ],
 )
 def test_bad_input_exits_with_a_message(argv, message):
     with pytest.raises(SystemExit) as info:
         main(argv)
     assert message in str(info.value)
+
+
+def test_clamp_takes_yes_and_no_words():
+    from impactsim.cli import _parse_sets
+
+    for word, value in [("yes", True), ("ON", True), ("1", True), ("no", False), ("off", False)]:
+        assert _parse_sets([f"clamp={word}"]) == {"clamp": value}
 
 
 def test_drop_command_prints_the_bounces_and_writes_figures(capsys, tmp_path):
