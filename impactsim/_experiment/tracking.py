@@ -4,9 +4,10 @@ Two ways to measure the apex energies E_n = m g s_apex of a bouncing grain:
 
 - `apex_energies` (and the richer `fit_flights`): from a camera record of the gap s(t). The
   record is cut into flights (the frames above the bridge's rupture gap s_c, with a noise
-  margin); each flight is fitted with the drag-aware ballistic model about its apex,
-  s(t) = h - g tau^2 phi2(k tau), tau = t - t_a (exact for Stokes drag); the apex energy is
-  m g h, with a standard error from the pooled residual noise of the whole record.
+  margin, cut again at impacts no frame saw: `segmentation`); each flight is fitted with
+  the drag-aware ballistic model about its apex, s(t) = h - g tau^2 phi2(k tau),
+  tau = t - t_a (exact for Stokes drag); the apex energy is m g h, with a standard error
+  from the pooled residual noise of the whole record.
 - `from_bounce_times` (`acoustic`): the acoustic method, from the instants of successive
   impacts.
 
@@ -25,6 +26,7 @@ import numpy as np
 from .._model.params import Params
 from .apex_fit import _fit_one, _model
 from .checks import _check_finite, _check_params, _check_times, _scalar
+from .segmentation import MAX_GAP, Segmenter, runs
 
 MIN_FRAMES = 3  # two parameters per flight, and at least one degree of freedom left
 MARGIN_FLOOR = 1e-6  # [m], the smallest default margin above s_c
@@ -64,13 +66,6 @@ def check_record(t, s, min_frames) -> tuple[np.ndarray, np.ndarray]:
 # --- segmentation ------------------------------------------------------------------------
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The maximal runs [start, stop) of True in a 1-D boolean array."""
-    padded = np.concatenate([[False], mask, [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-
-
 def noise_estimate(s, params: Params) -> float:
     """A robust estimate of the tracking noise (standard deviation) in a record `s` [m].
 
@@ -98,7 +93,7 @@ def noise_estimate(s, params: Params) -> float:
 
 
 def _noise(s, s_c):
-    pieces = [np.diff(s[a:b], 3) for a, b in _runs(s > s_c) if b - a >= 4]
+    pieces = [np.diff(s[a:b], 3) for a, b in runs(s > s_c) if b - a >= 4]
     if not pieces:
         return 0.0
     d3 = np.concatenate(pieces)
@@ -125,6 +120,8 @@ class FlightFit:
     - `released`: fitted with the held-then-released model (the record's first flight).
     - `k`: the linear drag rate used [1/s] (Stokes, or the effective Schiller-Naumann rate).
     - `converged`: Gauss-Newton met its tolerance (~1e-12 relative).
+    - `outliers`: indices of frames in `[start, stop)` left out of the fit (a lost track, or
+      a frame beyond 5 sigma of the robust noise from the fit).
     """
 
     h: float
@@ -141,6 +138,7 @@ class FlightFit:
     released: bool
     k: float
     converged: bool
+    outliers: tuple[int, ...] = ()
 
 
 def fit_flights(
@@ -148,11 +146,15 @@ def fit_flights(
 ) -> list[FlightFit]:
     """Cut a tracked record into free flights and fit each about its apex.
 
-    **Segmentation.** Frames with s <= s_c + `margin` (s_c, or the film thickness h_film
-    where that is larger) are near the plate (in the impact or the
-    bridge, not free flight) and are left out; each maximal run of frames above is one
-    flight. Runs shorter than `min_frames` are skipped with a warning (`UserWarning`); the
-    others are returned, in time order.
+    **Segmentation** (`segmentation`). Frames with s <= s_c + `margin` (s_c, or the film
+    thickness h_film where that is larger) are near the plate (in the impact or the bridge,
+    not free flight) and are left out; the runs of frames above are cut further where an
+    impact left no frame near the plate (a kink: an interior local minimum where two flights
+    fit the frames next to it better than one by 5 noise sigma, both reaching the plate
+    within a frame interval), and runs that one flight fits across a gap of at most two
+    frames (a lost track) are joined. Frames beyond 5 noise sigma of their flight's fit are
+    rejected as outliers (`FlightFit.outliers`, with a `UserWarning`). Flights shorter than
+    `min_frames` are skipped with a warning; the others are returned, in time order.
 
     **Model.** Each flight is fitted by least squares with s(t) = h - g tau^2 phi2(k tau),
     tau = t - t_a, the flight through an apex at (t_a, h) under gravity and Stokes drag
@@ -201,9 +203,31 @@ def _fit_flights(t, s, params, margin, min_frames):
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin = {margin!r} m must be finite and >= 0")
 
+    threshold = s_c + margin
+
+    # a piece that starts in the record's first run (or a lost track after it) may hold
+    # the grain at rest before its release
+    first_runs = runs(s > threshold)
+    releasing = first_runs[0][1] + MAX_GAP if first_runs and first_runs[0][0] == 0 else 0
+
+    def one_flight(frames):
+        """The fit `Segmenter` asks for; near the record's start, the release too."""
+        tf, sf = t[frames], s[frames]
+        p, rss, k_eff, _ = _fit_one(params, tf, sf, g, k, held=False)
+        held = False
+        if frames[0] <= releasing:
+            p_r, rss_r, k_r, _ = _fit_one(params, tf, sf, g, k, held=True)
+            if rss_r <= rss + RELEASE_CHI2 * noise**2:
+                p, rss, k_eff, held = p_r, rss_r, k_r, True
+        model, _ = _model(tf, p[0], p[1], g, k_eff, held)
+        above = p[0] - threshold
+        half = math.sqrt(2.0 * above / g) if above > 0 else math.nan
+        rise = math.nan if held else p[1] - half  # a release does not rise
+        return rss, (rise, p[1] + half), sf - model
+
     fits, skipped = [], []
-    for start, stop in _runs(s > s_c + margin):
-        n = stop - start
+    for frames, outliers in Segmenter(t, s, threshold, noise, one_flight).flights():
+        start, stop, n = int(frames[0]), int(frames[-1]) + 1, len(frames)
         if n < min_frames:
             skipped.append((start, stop))
             warnings.warn(
@@ -213,7 +237,13 @@ def _fit_flights(t, s, params, margin, min_frames):
                 stacklevel=2,
             )
             continue
-        tf, sf = t[start:stop], s[start:stop]
+        if len(outliers):
+            warnings.warn(
+                f"fit_flights: {len(outliers)} frame(s) of the flight in frames [{start}, "
+                f"{stop}) rejected as outliers: {outliers.tolist()}",
+                stacklevel=2,
+            )
+        tf, sf = t[frames], s[frames]
         p, rss, k_eff, converged = _fit_one(params, tf, sf, g, k, held=False)
         held = False
         if start == 0:
@@ -227,18 +257,18 @@ def _fit_flights(t, s, params, margin, min_frames):
                 RuntimeWarning,
                 stacklevel=2,
             )
-        fits.append((start, stop, p, rss, k_eff, held, converged))
+        fits.append((frames, outliers, p, rss, k_eff, held, converged))
     if not fits:
         raise ValueError(
             f"no flight with at least min_frames = {min_frames} frames above "
             f"s_c + margin = {s_c + margin:.6g} m in the record"
         )
 
-    dof = sum(stop - start - 2 for start, stop, *_ in fits)
+    dof = sum(len(frames) - 2 for frames, *_ in fits)
     sigma_noise = math.sqrt(sum(rss for _, _, _, rss, *_ in fits) / dof)
     out = []
-    for start, stop, p, rss, k_eff, held, converged in fits:
-        tf = t[start:stop]
+    for frames, outliers, p, rss, k_eff, held, converged in fits:
+        tf = t[frames]
         _, slope = _model(tf, p[0], p[1], g, k_eff, held)
         J = np.stack([np.ones_like(tf), slope], axis=1)
         JtJ = J.T @ J
@@ -246,7 +276,7 @@ def _fit_flights(t, s, params, margin, min_frames):
             cov = sigma_noise**2 * np.linalg.inv(JtJ)
             sigma_h, sigma_t_a = math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1])
         else:  # t_a not identified (e.g. held past the last frame): h alone
-            sigma_h, sigma_t_a = sigma_noise / math.sqrt(stop - start), math.inf
+            sigma_h, sigma_t_a = sigma_noise / math.sqrt(len(frames)), math.inf
         h = float(p[0])
         out.append(
             FlightFit(
@@ -256,14 +286,15 @@ def _fit_flights(t, s, params, margin, min_frames):
                 sigma_t_a=sigma_t_a,
                 E=m * g * h,
                 sigma_E=m * g * sigma_h,
-                n_frames=stop - start,
-                start=start,
-                stop=stop,
-                rms=math.sqrt(rss / (stop - start)),
+                n_frames=len(frames),
+                start=int(frames[0]),
+                stop=int(frames[-1]) + 1,
+                rms=math.sqrt(rss / len(frames)),
                 sigma_noise=sigma_noise,
                 released=held,
                 k=k_eff,
                 converged=converged,
+                outliers=tuple(int(i) for i in outliers),
             )
         )
     return out, skipped
