@@ -36,9 +36,7 @@ def _parse_sets(items: list[str]) -> dict:
         elif name == "clamp":
             word = value.strip().lower()
             if word not in _TRUE + _FALSE:
-                raise SystemExit(
-                    f"--set clamp: {value!r} is not a yes or no ({', '.join(_TRUE + _FALSE)})"
-                )
+                raise SystemExit(f"--set clamp: {value!r} is not a yes or no ({_TRUE + _FALSE})")
             changes[name] = word in _TRUE
         elif name in ("geometry", "drag", "bridge"):
             changes[name] = value.strip()
