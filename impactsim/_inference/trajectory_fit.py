@@ -27,7 +27,7 @@ from jaxtyping import Array, Float, Int
 
 from .._core.results import RESULTS
 from .._experiment.drop import DropOptions, check_drop_params, check_options, drop_program
-from .._experiment.flight import _check_method, integrated_path, stokes_path
+from .._experiment.flight import integrated_path, stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
@@ -87,7 +87,11 @@ def _flight_frames(params: Params, result, H0, tau, opts: DropOptions):
     s0 = jnp.where(rises, result.impacts.s_end[bounce], apex)
     v0 = jnp.where(rises, result.impacts.v_out[bounce], 0.0)
     since = jnp.maximum(tau - jnp.where(rises, rupture[bounce], result.t_apex[bounce]), 0.0)
-    if _check_method(params, opts.flight) == "closed-form":
+    # the drop's flights (`opts.flight`, checked by `check_options`): closed form or not
+    closed_form = opts.flight == "closed-form" or (
+        opts.flight == "auto" and params.drag == "stokes"
+    )
+    if closed_form:
         flown, _ = stokes_path(params, s0, v0, since)
         ok = True
     else:
