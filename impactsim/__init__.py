@@ -25,6 +25,7 @@ from ._compile import cache as _cache  # noqa: E402
 _cache._at_import()  # the persistent compilation cache, unless the user configured one
 
 from ._compile.compiler import compiler_options as compiler_options  # noqa: E402
+from ._core.files import DataFileError as DataFileError  # noqa: E402
 from ._core.ranges import EPS_MIN as EPS_MIN  # noqa: E402
 from ._core.results import RESULTS as RESULTS  # noqa: E402
 from ._core.results import SimulationError as SimulationError  # noqa: E402
@@ -62,6 +63,7 @@ except importlib.metadata.PackageNotFoundError:  # a source tree on sys.path, no
     __version__ = "0+unknown"
 
 __all__ = [
+    "DataFileError",
     "DropResult",
     "FitError",
     "FitResult",

@@ -173,6 +173,7 @@ def test_csv_round_trip_of_extreme_floats(tmp_path):
 def test_written_format(tmp_path):
     ReturnMap([1.0, 2.0, 3.0], [0.5, 1.5, 2.5], comment="a\n\nb").write_csv(tmp_path / "m.csv")
     assert (tmp_path / "m.csv").read_text() == (
+        "# impactsim return map: 3 points\n"
         "# a\n#\n# b\nE_n,E_next,sigma\n1.0,0.5,\n2.0,1.5,\n3.0,2.5,\n"
     )
 

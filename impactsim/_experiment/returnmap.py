@@ -13,14 +13,19 @@ E_n,E_next,sigma                              <- header: E_n and E_next required
 ```
 
 Columns may come in any order; blank lines are skipped; an empty `sigma` in every row means no
-sigma. Every error is a `ValueError` naming the file and the 1-based line number.
+sigma. `write_csv` puts a first line `# impactsim return map: N points` before the comment and
+ends every line with a newline; a file that has this line must hold N points and end with a
+newline, so that a copy cut short is detected on reading instead of read as fewer points.
+Every error is a `DataFileError` (a `ValueError`) naming the file and the 1-based line number.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
+import re
 
 import equinox as eqx
 import jax
@@ -28,9 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._core.files import DataFileError, atomic_write, read_text
+
 COLUMNS = ("E_n", "E_next", "sigma")
 REQUIRED_COLUMNS = ("E_n", "E_next")
 MIN_POINTS = 3
+# the first line `write_csv` writes: the number of points, so that truncation is detected
+_MARKER = re.compile(r"# impactsim return map: (\d+) points?")
 
 
 def _as_float_array(x) -> Float[Array, "*shape"]:
@@ -205,15 +214,18 @@ class ReturnMap(eqx.Module):
     def write_csv(self, path: str | os.PathLike) -> None:
         """Write the map to a CSV file at `path` (overwritten).
 
-        The `comment` comes first, each of its lines as a `# ` line; then the header
+        The first line `# impactsim return map: N points` lets `read_csv` detect a file cut
+        short; then the `comment`, each of its lines as a `# ` line; then the header
         `E_n,E_next,sigma` and one row per point, in joules, each float written as
         `repr(float(x))` so that `read_csv` gives back the same bits. The sigma field is
-        empty in every row when `sigma` is `None`.
+        empty in every row when `sigma` is `None`. The file is written atomically (a
+        temporary file renamed onto `path`): an interrupted write leaves an earlier file.
         """
         E_n = np.asarray(self.E_n)
         E_next = np.asarray(self.E_next)
         sigma = None if self.sigma is None else np.asarray(self.sigma)
-        with open(path, "w", newline="", encoding="utf-8") as f:
+        with atomic_write(path, "w", newline="") as f:
+            f.write(f"# impactsim return map: {len(E_n)} points\n")
             if self.comment:
                 for line in self.comment.split("\n"):
                     f.write(f"# {line}\n" if line else "#\n")
@@ -233,10 +245,12 @@ class ReturnMap(eqx.Module):
         Values are in joules. Blank lines are skipped. A `sigma` column empty in every row
         means `sigma = None`; empty in some rows only is an error.
 
-        Raises `ValueError` naming the file and the 1-based line number for: no header, a
-        missing, unknown or repeated column, a line with the wrong number of fields, a
-        non-numeric value, a negative or non-finite energy, a non-positive or non-finite
-        sigma, sigma given on some rows only, fewer than 3 data points.
+        Raises `DataFileError` (a `ValueError`) naming the file and the 1-based line number
+        for: a file that cannot be read or is not UTF-8 text, no header, a missing, unknown
+        or repeated column, a line with the wrong number of fields, a non-numeric value, a
+        negative or non-finite energy, a non-positive or non-finite sigma, sigma given on
+        some rows only, fewer than 3 data points, and a file written by `write_csv` that
+        holds fewer points than its first line says (cut short).
         """
         name = os.fspath(path)
         comments: list[str] = []
@@ -246,13 +260,18 @@ class ReturnMap(eqx.Module):
         n_lines = 0
 
         def fail(lineno: int, message: str):
-            raise ValueError(f"{name}, line {lineno}: {message}")
+            raise DataFileError(f"{name}, line {lineno}: {message}")
 
-        with open(path, encoding="utf-8-sig") as f:
+        content = read_text(path)
+        promised = None  # the point count of `write_csv`'s first line
+        with io.StringIO(content, newline=None) as f:
             for lineno, raw in enumerate(f, start=1):
                 n_lines = lineno
                 line = raw.rstrip("\r\n")
                 if not line.strip():
+                    continue
+                if n_lines == 1 and (marker := _MARKER.fullmatch(line.strip())):
+                    promised = int(marker.group(1))
                     continue
                 if line.lstrip().startswith("#"):
                     if header is not None:
@@ -260,7 +279,10 @@ class ReturnMap(eqx.Module):
                     text = line.lstrip()[1:]
                     comments.append(text[1:] if text.startswith(" ") else text)
                     continue
-                fields = [s.strip() for s in next(csv.reader([line]))]
+                try:
+                    fields = [s.strip() for s in next(csv.reader([line]))]
+                except csv.Error as error:
+                    fail(lineno, f"not a CSV line ({error})")
                 if header is None:
                     header, header_line = fields, lineno
                     _check_header(header, fail, lineno)
@@ -278,6 +300,12 @@ class ReturnMap(eqx.Module):
 
         if header is None:
             fail(max(n_lines, 1), "no header line (expected E_n,E_next and optionally sigma)")
+        if promised is not None and (len(rows) != promised or not content.endswith("\n")):
+            fail(
+                max(n_lines, 1),
+                f"the file ends after {len(rows)} point(s), but its first line says "
+                f"{promised}: it was cut short (or edited); write it again",
+            )
         if len(rows) < MIN_POINTS:
             last = rows[-1][0] if rows else header_line
             fail(
@@ -296,12 +324,15 @@ class ReturnMap(eqx.Module):
                 f"{'given' if bad == first_empty else 'empty'} on line "
                 f"{min(first_given, first_empty)}; give sigma on every row or on none",
             )
-        return cls(
-            E_n=np.array([r[1] for r in rows]),
-            E_next=np.array([r[2] for r in rows]),
-            sigma=np.array([r[3] for r in rows]) if all(given) else None,
-            comment="\n".join(comments),
-        )
+        try:
+            return cls(
+                E_n=np.array([r[1] for r in rows]),
+                E_next=np.array([r[2] for r in rows]),
+                sigma=np.array([r[3] for r in rows]) if all(given) else None,
+                comment="\n".join(comments),
+            )
+        except ValueError as error:  # what the container refuses, with the file's name
+            raise DataFileError(f"{name}: {error}") from None
 
 
 def _check_header(header: list[str], fail, lineno: int) -> None:

@@ -23,6 +23,7 @@ import warnings
 
 import numpy as np
 
+from .._core.files import DataFileError, read_text
 from .._model.params import Params
 from .apex_fit import _fit_one, _model
 from .checks import _check_finite, _check_params, _check_times, _scalar
@@ -333,33 +334,57 @@ def read_track_csv(path) -> tuple[np.ndarray, np.ndarray]:
     """A tracked record from a CSV file with the header `t,s` (seconds, metres).
 
     `#` comment lines and blank lines are skipped, wherever they are. Errors are
-    `ValueError`s naming the file and the 1-based line number.
+    `DataFileError`s (`ValueError`s) naming the file and the 1-based line number: not UTF-8
+    text, no header, a wrong number of fields, a value that is not a finite number, a time
+    not after the one before (a repeated or reordered frame).
 
     **Returns:** `(t, s)`, float64 numpy arrays.
     """
     import csv
+    import io
 
     t, s, header = [], [], None
-    with open(path, newline="", encoding="utf-8-sig") as handle:
-        for lineno, row in enumerate(csv.reader(handle), start=1):
-            fields = [field.strip() for field in row]
-            if not fields or all(not f for f in fields) or fields[0].startswith("#"):
-                continue
-            if header is None:
-                if sorted(fields) != ["s", "t"]:
-                    raise ValueError(f"{path}, line {lineno}: the header must be t,s, got {row}")
-                header = fields
-                continue
-            if len(fields) != 2:
-                raise ValueError(f"{path}, line {lineno}: expected 2 fields, got {len(fields)}")
-            try:
-                values = dict(zip(header, (float(f) for f in fields)))
-            except ValueError:
-                raise ValueError(f"{path}, line {lineno}: non-numeric value in {row}") from None
-            t.append(values["t"])
-            s.append(values["s"])
+
+    def fail(lineno, message):
+        raise DataFileError(f"{path}, line {lineno}: {message}")
+
+    rows = csv.reader(io.StringIO(read_text(path), newline=None))
+    lineno, last = 0, None
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as error:
+            fail(lineno + 1, f"not a CSV line ({error})")
+        lineno = rows.line_num
+        fields = [field.strip() for field in row]
+        if not fields or all(not f for f in fields) or fields[0].startswith("#"):
+            continue
+        if header is None:
+            if sorted(fields) != ["s", "t"]:
+                fail(lineno, f"the header must be t,s, got {','.join(row)!r}")
+            header = fields
+            continue
+        if len(fields) != 2:
+            fail(lineno, f"expected 2 fields, got {len(fields)}")
+        try:
+            values = dict(zip(header, (float(f) for f in fields)))
+        except ValueError:
+            fail(lineno, f"non-numeric value in {','.join(row)!r}")
+        if not all(map(math.isfinite, values.values())):
+            fail(lineno, f"a value that is not finite: {','.join(row)!r}")
+        if last is not None and not values["t"] > last[1]:
+            fail(
+                lineno,
+                f"t = {values['t']!r} s is not after t = {last[1]!r} s on line {last[0]} "
+                "(times must increase: a repeated or reordered frame?)",
+            )
+        last = (lineno, values["t"])
+        t.append(values["t"])
+        s.append(values["s"])
     if header is None:
-        raise ValueError(f"{path}: no header line t,s")
+        raise DataFileError(f"{path}: no header line t,s")
     return np.asarray(t, dtype=np.float64), np.asarray(s, dtype=np.float64)
 
 

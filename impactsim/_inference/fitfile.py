@@ -28,7 +28,7 @@ data = "oil.csv"
 params = { eta = 0.02, gamma = 0.021 }
 ```
 
-Every error is a `ValueError` naming the file and the key.
+Every error is a `DataFileError` (a `ValueError`) naming the file and the key.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import dataclasses
 import os
 import tomllib
 
+from .._core.files import DataFileError, read_text
 from .._experiment.returnmap import ReturnMap
 from .._model.params import FIELD_RANGES, Params
 
@@ -69,29 +70,40 @@ class FitSpec:
 
 def _params_from(table: dict, where: str) -> Params:
     if not isinstance(table, dict):
-        raise ValueError(f"{where} must be a table of parameter values")
+        raise DataFileError(f"{where} must be a table of parameter values")
     unknown = set(table) - set(FIELD_RANGES) - _STATIC_KEYS
     if unknown:
-        raise ValueError(f"{where}: unknown parameter(s) {sorted(unknown)}")
+        raise DataFileError(f"{where}: unknown parameter(s) {sorted(unknown)}")
     values = {}
     for key, value in table.items():
         if key in FIELD_RANGES:
-            if not isinstance(value, int | float) or isinstance(value, bool):
-                raise ValueError(f"{where}.{key} must be a number, got {value!r}")
+            if not _is_number(value):
+                raise DataFileError(f"{where}.{key} must be a number, got {value!r}")
             values[key] = float(value)
         else:
             values[key] = value
     try:
         return Params(**values)
     except ValueError as error:
-        raise ValueError(f"{where}: {error}") from None
+        raise DataFileError(f"{where}: {error}") from None
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _table(spec: dict, key: str, path: str) -> dict:
+    value = spec.get(key, {})
+    if not isinstance(value, dict):
+        raise DataFileError(f"{path}: {key} must be a table ([{key}]), got {value!r}")
+    return value
 
 
 def _names(value, where: str) -> tuple[str, ...]:
     if isinstance(value, str):
         value = [v.strip() for v in value.split(",") if v.strip()]
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ValueError(f"{where} must be a list of parameter names, got {value!r}")
+        raise DataFileError(f"{where} must be a list of parameter names, got {value!r}")
     return tuple(value)
 
 
@@ -99,57 +111,57 @@ def load_fit_file(path: str | os.PathLike) -> FitSpec:
     """Read a `fit.toml` (format in this module's docstring) and its data files."""
     path = os.fspath(path)
     try:
-        with open(path, "rb") as fh:
-            spec = tomllib.load(fh)
+        spec = tomllib.loads(read_text(path))
     except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from None
+        raise DataFileError(f"{path}: not valid TOML: {error}") from None
     unknown = set(spec) - _TOP_KEYS
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
+        raise DataFileError(f"{path}: unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
     folder = os.path.dirname(os.path.abspath(path))
 
     def read(name, where):
         if not isinstance(name, str):
-            raise ValueError(f"{path}: {where} must be a file name, got {name!r}")
+            raise DataFileError(f"{path}: {where} must be a file name, got {name!r}")
         return ReturnMap.read_csv(os.path.join(folder, name))
 
     if "free" not in spec:
-        raise ValueError(f"{path}: 'free' is missing (the parameters to fit)")
+        raise DataFileError(f"{path}: 'free' is missing (the parameters to fit)")
     free = _names(spec["free"], f"{path}: free")
-    base = spec.get("params", {})
+    base = _table(spec, "params", path)
     if ("data" in spec) == ("sets" in spec):
-        raise ValueError(f"{path}: give either 'data' (one data set) or [sets.NAME] tables")
+        raise DataFileError(f"{path}: give either 'data' (one data set) or [sets.NAME] tables")
     if "data" in spec:
         data = read(spec["data"], "data")
         params = _params_from(base, f"{path}: [params]")
     else:
         sets = spec["sets"]
         if not isinstance(sets, dict) or not sets:
-            raise ValueError(f"{path}: [sets] must hold at least one [sets.NAME] table")
+            raise DataFileError(f"{path}: [sets] must hold at least one [sets.NAME] table")
         data, params = {}, {}
         for name, table in sets.items():
             where = f"{path}: [sets.{name}]"
             if not isinstance(table, dict) or "data" not in table:
-                raise ValueError(f"{where} needs a 'data' file")
+                raise DataFileError(f"{where} needs a 'data' file")
             extra = set(table) - {"data", "params"}
             if extra:
-                raise ValueError(f"{where}: unknown key(s) {sorted(extra)}")
+                raise DataFileError(f"{where}: unknown key(s) {sorted(extra)}")
             data[name] = read(table["data"], f"[sets.{name}].data")
-            params[name] = _params_from({**base, **table.get("params", {})}, where + ".params")
+            own = _table(table, "params", where)
+            params[name] = _params_from({**base, **own}, where + ".params")
     shared = _names(spec["shared"], f"{path}: shared") if "shared" in spec else None
     priors = {}
-    for key, value in spec.get("priors", {}).items():
-        if not (isinstance(value, list) and len(value) == 2):
-            raise ValueError(f"{path}: priors.{key} must be [mean, sd], got {value!r}")
+    for key, value in _table(spec, "priors", path).items():
+        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
+            raise DataFileError(f"{path}: priors.{key} must be [mean, sd], got {value!r}")
         priors[key] = (float(value[0]), float(value[1]))
     start = {}
-    for key, value in spec.get("start", {}).items():
-        if not isinstance(value, int | float):
-            raise ValueError(f"{path}: start.{key} must be a number, got {value!r}")
+    for key, value in _table(spec, "start", path).items():
+        if not _is_number(value):
+            raise DataFileError(f"{path}: start.{key} must be a number, got {value!r}")
         start[key] = float(value)
-    options = dict(spec.get("fit", {}))
+    options = dict(_table(spec, "fit", path))
     allowed = {"tol", "fit_steps", "rtol", "atol", "max_steps", "profiles"}
     if set(options) - allowed:
-        raise ValueError(f"{path}: [fit] accepts {sorted(allowed)}, got {sorted(options)}")
+        raise DataFileError(f"{path}: [fit] accepts {sorted(allowed)}, got {sorted(options)}")
     title = spec.get("title", os.path.basename(folder))
     return FitSpec(path, str(title), data, params, free, shared, priors, start, options)
