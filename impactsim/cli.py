@@ -11,68 +11,43 @@ import argparse
 import math
 import sys
 
+from ._arguments import (
+    USER_ERRORS,
+    dask_client,
+    one_line,
+    pairs,
+    params_of,
+    parse_grid,
+    reporting,
+)
+from ._core.files import atomic_write
 from ._core.results import to_host
 from ._experiment.drop import drop
 from ._model import closed_forms
 from ._model.impact import impact
-from ._model.params import FIELD_RANGES, Params
 from .report import channel_table, drop_table
-
-_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
-
-
-def _parse_sets(items: list[str]) -> dict:
-    changes = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep:
-            raise SystemExit(f"--set expects NAME=VALUE, got {item!r}")
-        if name in FIELD_RANGES:
-            try:
-                changes[name] = float(value)
-            except ValueError:
-                raise SystemExit(f"--set {name}: {value!r} is not a number") from None
-        elif name == "clamp":
-            word = value.strip().lower()
-            if word not in _TRUE + _FALSE:
-                raise SystemExit(f"--set clamp: {value!r} is not a yes or no ({_TRUE + _FALSE})")
-            changes[name] = word in _TRUE
-        elif name in ("geometry", "drag", "bridge"):
-            changes[name] = value.strip()
-        else:
-            known = sorted(FIELD_RANGES) + ["bridge", "clamp", "drag", "geometry"]
-            raise SystemExit(f"--set: unknown parameter {name!r}; known: {known}")
-    return changes
-
-
-def _params(args) -> Params:
-    try:
-        return Params(**_parse_sets(args.set))
-    except ValueError as error:
-        raise SystemExit(f"error: {error}") from None
 
 
 def cmd_impact(args) -> None:
-    params = _params(args)
-    result = to_host(_run(impact, params, args.v_in))
+    params = params_of(args)
+    result = to_host(reporting(impact, params, args.v_in))
     print(channel_table(result, f"One impact at {args.v_in} m/s"))
 
 
 def cmd_reproduce(args) -> None:
-    params = _params(args)
+    params = params_of(args)
     H0 = args.height
     v_drop = math.sqrt(2 * float(params.g) * H0)
     print("impactsim: the paper's experiment (Fingerle & Herminghaus), 1 mm glass bead on")
     print("wet glass, Vt = 0.25, eps = 0.82 (the package's defaults)\n")
-    one = to_host(_run(impact, params, 0.6))
+    one = to_host(reporting(impact, params, 0.6))
     print(channel_table(one, "1. One impact at 0.6 m/s, the paper's example"))
     print()
     title = (
         f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
         f"{v_drop:.4f} m/s)"
     )
-    print(drop_table(to_host(_run(drop, params, H0, args.bounces)), title))
+    print(drop_table(to_host(reporting(drop, params, H0, args.bounces)), title))
     print("\nClosed forms (impactsim.closed_forms) for these parameters:")
     rows = [
         ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
@@ -87,37 +62,19 @@ def cmd_reproduce(args) -> None:
         print(f"  {label:<38}{float(value) * 1e6:>10.4f} uJ")
 
 
-def _run(fn, *args, **kwargs):
-    """Call `fn`; bad input and run-time model errors become a one-line message."""
-    from ._core.results import SimulationError
-    from ._inference.fit_result import FitError
-
-    try:
-        return fn(*args, **kwargs)
-    except (
-        ValueError,
-        OSError,
-        FitError,
-        SimulationError,
-        FloatingPointError,
-        ImportError,
-    ) as error:
-        raise SystemExit(f"error: {error}") from None
-
-
 def cmd_drop(args) -> None:
-    params = _params(args)
+    params = params_of(args)
     if args.plot:  # the trajectory carries its drop: one simulation for table and figures
         from ._experiment.trajectory import trajectory
 
-        traj = _run(trajectory, params, args.height, args.bounces)
+        traj = reporting(trajectory, params, args.height, args.bounces)
         result = traj.drop
     else:
-        result = _run(drop, params, args.height, args.bounces)
+        result = reporting(drop, params, args.height, args.bounces)
     title = f"A drop from {args.height * 100:g} cm, {args.bounces} bounces at most"
     print(drop_table(to_host(result), title))
     if args.plot:
-        _run(_plot_drop, params, args, traj)
+        reporting(_plot_drop, params, args, traj)
 
 
 def _plot_drop(params, args, traj) -> None:
@@ -158,16 +115,16 @@ def cmd_track(args) -> None:
     from ._experiment.returnmap import ReturnMap
     from ._experiment.tracking import consecutive_apex_energies, read_track_csv
 
-    params = _params(args)
-    t, s = _run(read_track_csv, args.trajectory)
-    E, sigma = _run(consecutive_apex_energies, t, s, params)
+    params = params_of(args)
+    t, s = reporting(read_track_csv, args.trajectory)
+    E, sigma = reporting(consecutive_apex_energies, t, s, params)
     comment = (
         f"apex energies tracked by impactsim track from {args.trajectory} "
         f"(m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2, "
         f"s_c = {float(params.s_c):.6g} m)"
     )
-    data = _run(ReturnMap.from_apex_energies, E, sigma, comment=comment)
-    _run(data.write_csv, args.out)
+    data = reporting(ReturnMap.from_apex_energies, E, sigma, comment=comment)
+    reporting(data.write_csv, args.out)
     print(f"{len(E)} apexes, {len(data)} return-map points -> {args.out}")
     print(f"  {'n':>3}{'E_n [uJ]':>14}{'sigma [uJ]':>12}")
     for n, (e, sig) in enumerate(zip(E, sigma)):
@@ -177,12 +134,12 @@ def cmd_track(args) -> None:
 def cmd_sensitivity(args) -> None:
     from ._inference.sensitivity import DEFAULT_WRT, sensitivity
 
-    params = _params(args)
+    params = params_of(args)
     outputs = tuple(args.outputs.split(",")) if args.outputs else None
     wrt = tuple(args.wrt.split(",")) if args.wrt else DEFAULT_WRT
     if args.height is None and args.v_in is None:
         raise SystemExit("error: give --v-in (one impact) or --height (a drop)")
-    sens = _run(
+    sens = reporting(
         sensitivity,
         params,
         args.v_in,
@@ -198,22 +155,8 @@ def cmd_sensitivity(args) -> None:
     if args.plot:
         from . import plots
 
-        _run(plots.plot_tornado, sens, outputs[0], path=args.plot)
+        reporting(plots.plot_tornado, sens, outputs[0], path=args.plot)
         print(f"wrote {args.plot} (tornado chart of {outputs[0]})")
-
-
-def _pairs(items: list[str], what: str) -> dict[str, list[float]]:
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            numbers = [float(x) for x in value.split(",")]
-        except ValueError:
-            numbers = None
-        if not sep or not name.strip() or not numbers:
-            raise SystemExit(f"{what} expects NAME=NUMBER[,NUMBER], got {item!r}")
-        out[name.strip()] = numbers
-    return out
 
 
 def _fit_spec(args):
@@ -226,20 +169,20 @@ def _fit_spec(args):
             raise SystemExit(
                 "error: with a fit.toml, give --free/--set/--prior/--start in the file"
             )
-        return _run(load_fit_file, args.source)
-    data = _run(ReturnMap.read_csv, args.source)
+        return reporting(load_fit_file, args.source)
+    data = reporting(ReturnMap.read_csv, args.source)
     free = tuple(x.strip() for x in (args.free or "eps,Vt,delta").split(",") if x.strip())
     priors = {}
-    for name, numbers in _pairs(args.prior, "--prior").items():
+    for name, numbers in pairs(args.prior, "--prior").items():
         if len(numbers) != 2:
             raise SystemExit(f"--prior {name} expects MEAN,SD")
         priors[name] = tuple(numbers)
     start = {}
-    for name, numbers in _pairs(args.start, "--start").items():
+    for name, numbers in pairs(args.start, "--start").items():
         if len(numbers) != 1:
             raise SystemExit(f"--start {name} expects one number")
         start[name] = numbers[0]
-    return FitSpec(args.source, args.source, data, _params(args), free, None, priors, start, {})
+    return FitSpec(args.source, args.source, data, params_of(args), free, None, priors, start, {})
 
 
 def cmd_fit(args) -> None:
@@ -253,7 +196,7 @@ def cmd_fit(args) -> None:
     spec = _fit_spec(args)
     print(f"fitting {spec.title}: free {', '.join(spec.free)}")
     print("(the first fit with these options compiles the model: ~30 s on 2 cores, then cached)")
-    fit = _run(spec.run)
+    fit = reporting(spec.run)
     print(fit.report())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -261,7 +204,8 @@ def cmd_fit(args) -> None:
     summary["title"] = spec.title
     summary["source"] = spec.path
     summary["comment"] = {name: data.comment for name, data in fit.data.items()}
-    (out / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with atomic_write(out / "result.json") as handle:
+        handle.write(json.dumps(summary, indent=2) + "\n")
     written = [out / "result.json"]
     if not args.no_plot:
         from . import plots  # matplotlib: imported only when a figure is drawn
@@ -273,7 +217,7 @@ def cmd_fit(args) -> None:
             E_n = np.asarray(data.E_n)
             lowest = float(p.m * p.g * p.h_film) * (1 + 1e-9) + 1e-15
             grid = np.linspace(max(E_n.min() * 0.8, lowest), E_n.max() * 1.05, 48)
-            curves[name] = (grid, np.asarray(_run(return_map, p, grid)))
+            curves[name] = (grid, np.asarray(reporting(return_map, p, grid)))
         synthetic = any("SYNTHETIC" in d.comment.upper() for d in fit.data.values())
         title = spec.title + (
             " [SYNTHETIC data]" if synthetic and "SYNTHETIC" not in spec.title.upper() else ""
@@ -283,54 +227,6 @@ def cmd_fit(args) -> None:
     print("wrote " + " and ".join(str(p) for p in written))
 
 
-def _parse_grid(items: list[str]) -> dict:
-    """`NAME=START:STOP:N[:log]` (N points, linear or geometric) or `NAME=V1,V2,...`."""
-    import numpy as np
-
-    grid = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        parts = text.split(":")
-        try:
-            if ":" in text and len(parts) in (3, 4):
-                start, stop, num = float(parts[0]), float(parts[1]), int(parts[2])
-                spacing = parts[3].strip() if len(parts) == 4 else "lin"
-                if spacing not in ("lin", "log") or num < 1:
-                    raise ValueError
-                if spacing == "log" and (start <= 0 or stop <= 0):
-                    raise SystemExit(f"--grid {name}: a log grid needs positive ends")
-                maker = np.geomspace if spacing == "log" else np.linspace
-                grid[name] = maker(start, stop, num)
-            elif sep and ":" not in text:
-                grid[name] = np.array([float(x) for x in text.split(",")])
-            else:
-                raise ValueError
-        except ValueError:
-            raise SystemExit(
-                f"--grid expects NAME=START:STOP:N[:log] or NAME=V1,V2,..., got {item!r}"
-            ) from None
-        if not sep or not name:
-            raise SystemExit(f"--grid expects NAME=..., got {item!r}")
-    return grid
-
-
-def _dask_client(address: str):
-    try:
-        import distributed
-    except ImportError:
-        raise SystemExit(
-            "error: --dask needs dask.distributed: pip install 'impactsim[sweep]'"
-        ) from None
-    if address.startswith("local"):
-        _, _, workers = address.partition(":")
-        cluster = distributed.LocalCluster(
-            n_workers=int(workers or 2), threads_per_worker=1, dashboard_address=None
-        )
-        return distributed.Client(cluster)
-    return distributed.Client(address)
-
-
 def cmd_sweep(args) -> None:
     import time
 
@@ -338,32 +234,32 @@ def cmd_sweep(args) -> None:
 
     from ._sweep.sweeps import sweep
 
-    params = _params(args)
-    grid = _parse_grid(args.grid)
+    params = params_of(args)
+    grid = parse_grid(args.grid)
     if not grid:
         raise SystemExit("error: give at least one --grid NAME=START:STOP:N[:log]")
     outputs = tuple(x.strip() for x in args.outputs.split(",")) if args.outputs else None
     if "H0" not in grid and "v_in" not in grid and args.v_in is None and args.height is None:
         args.v_in = 0.6
-    client = _dask_client(args.dask) if args.dask else None
     points = int(np.prod([len(v) for v in grid.values()]))
     print(f"sweeping {' x '.join(f'{k} ({len(v)})' for k, v in grid.items())}: {points} points")
     print("(the first block compiles the model: about half a minute on 2 cores)")
     start = time.perf_counter()
-    ds = _run(
-        sweep,
-        params,
-        grid,
-        outputs,
-        v_in=args.v_in,
-        H0=args.height,
-        bounces=args.bounces,
-        chunk=args.chunk,
-        client=client,
-        out=args.out or None,
-        overwrite=args.overwrite,
-        progress=True,
-    )
+    with dask_client(args.dask) as client:  # closed however the sweep ends
+        ds = reporting(
+            sweep,
+            params,
+            grid,
+            outputs,
+            v_in=args.v_in,
+            H0=args.height,
+            bounces=args.bounces,
+            chunk=args.chunk,
+            client=client,
+            out=args.out or None,
+            overwrite=args.overwrite,
+            progress=True,
+        )
     elapsed = time.perf_counter() - start
     print(
         f"{ds.attrs['computed_blocks']} blocks computed, {ds.attrs['resumed_blocks']} resumed "
@@ -386,10 +282,8 @@ def cmd_sweep(args) -> None:
         from . import plots
 
         x, y = (args.x or None), (args.y or None)
-        _run(plots.plot_sweep, ds, x, y, path=args.plot)
+        reporting(plots.plot_sweep, ds, x, y, path=args.plot)
         print(f"wrote {args.plot}")
-    if client is not None:
-        client.close()
 
 
 def cmd_cache(args) -> None:
@@ -493,7 +387,13 @@ def main(argv: list[str] | None = None) -> None:
     p_cache.add_argument("action", choices=("info", "clear"))
     p_cache.set_defaults(func=cmd_cache)
     args = parser.parse_args(argv)
-    args.func(args)
+    try:
+        args.func(args)
+    except USER_ERRORS as error:  # one a command did not expect: still one line, no traceback
+        raise SystemExit(f"error: {one_line(error)}") from None
+    except KeyboardInterrupt:
+        # files are written atomically: what was there before the command is intact
+        raise SystemExit("interrupted (earlier output files are left as they were)") from None
 
 
 if __name__ == "__main__":

@@ -7,8 +7,12 @@ modules never import this one.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from matplotlib.figure import Figure
+
+from ._core.files import atomic_write
 
 
 def plot_trajectory(traj, path=None, title: str = ""):
@@ -118,9 +122,13 @@ def plot_fit(fit, curves=None, path=None, title: str = ""):
 
 
 def _finish(fig, path):
+    """The figure, or, given a `path`, None after writing it there atomically (the format
+    from the suffix: .png, .pdf, .svg)."""
     if path is None:
         return fig
-    fig.savefig(path, dpi=120)
+    suffix = os.path.splitext(os.fspath(path))[1].lstrip(".").lower() or "png"
+    with atomic_write(path, "wb") as handle:
+        fig.savefig(handle, format=suffix, dpi=120)
     return None
 
 

@@ -42,7 +42,7 @@ def test_bad_input_exits_with_a_message(argv, message):
 
 
 def test_clamp_takes_yes_and_no_words():
-    from impactsim.cli import _parse_sets
+    from impactsim._arguments import parse_sets as _parse_sets
 
     for word, value in [("yes", True), ("ON", True), ("1", True), ("no", False), ("off", False)]:
         assert _parse_sets([f"clamp={word}"]) == {"clamp": value}
