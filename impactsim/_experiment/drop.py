@@ -162,13 +162,26 @@ def _check_height(params: Params, H0, name="H0"):
     if isinstance(H0, jax.core.Tracer):
         return
     arr = np.asarray(H0, dtype=float)
+    shown = f"{float(arr)!r}" if arr.ndim == 0 else f"{arr.tolist()!r}"
     h_film = params.h_film
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} = {arr!r} m must be finite")
-    if not isinstance(h_film, jax.core.Tracer) and np.any(arr <= np.asarray(h_film)):
+        raise ValueError(f"{name} = {shown} m must be finite")
+    if isinstance(h_film, jax.core.Tracer):
+        return
+    if np.any(arr <= np.asarray(h_film)):
         raise ValueError(
-            f"{name} = {arr!r} m must be above the film (h_film = {np.asarray(h_film)!r} m)"
+            f"{name} = {shown} m must be above the film (h_film = {float(np.max(h_film))!r} m)"
         )
+    s_c = params.s_c
+    if name == "H0" and not isinstance(s_c, jax.core.Tracer):
+        # released within the bridge's reach, the first apex lies where no bounce can rise
+        # to (a bounce's apex is above the rupture gap): not the experiment a drop models
+        s_c = np.asarray(s_c)
+        if np.any(arr <= s_c):
+            raise ValueError(
+                f"H0 = {shown} m is below the rupture distance s_c = {float(np.max(s_c)):.4g} m "
+                "of the liquid bridge: a drop starts above it"
+            )
 
 
 def check_options(params, solver, flight_method, segments=False, creep=None):

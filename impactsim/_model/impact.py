@@ -418,7 +418,7 @@ def impact(
             raise ValueError("v_in must be a scalar; use jax.vmap(impact, ...) for a batch")
         if not np.all(np.isfinite(arr) & (arr > 0)):
             raise ValueError(
-                f"v_in = {arr!r} m/s: the impact speed must be finite and > 0 (downwards)"
+                f"v_in = {float(arr)!r} m/s: the impact speed must be finite and > 0 (downwards)"
             )
     solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps, backend=backend)
     v_in = jnp.asarray(v_in, jnp.float64)

@@ -106,9 +106,9 @@ class Params(eqx.Module):
             if not np.all(ok):
                 bad = arr[~ok] if arr.ndim else arr
                 unit = FIELD_RANGES[name][4]
+                shown = f"{float(np.ravel(bad)[0])!r}" + (f" {unit}" if unit else "")
                 raise ValueError(
-                    f"Params.{name} = {np.ravel(bad)[0]!r} {unit} is outside its allowed "
-                    f"range {describe_range(name)}"
+                    f"Params.{name} = {shown} is outside its allowed range {describe_range(name)}"
                 )
 
     def replace(self, **changes) -> Params:
