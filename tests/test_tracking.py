@@ -129,13 +129,19 @@ def test_noise_free_record_is_recovered(params, filler, rest_frames):
 
 def test_drag_matters_in_the_draggy_record():
     """The drag-aware model is what recovers DRAGGY's apexes: fitted as drag-free
-    parabolas (k = 0), the same SYNTHETIC flights come out visibly wrong."""
+    parabolas (k = 0), the same SYNTHETIC flights miss by far more than a camera's noise,
+    and are refused as not one free flight instead of returned wrong."""
     apex, t_a, half, t_end = _layout(DRAGGY)
     t = _frames(0.0, t_end)
     s = _record(DRAGGY, t, apex, t_a, half)
     no_air = DRAGGY.replace(eta_air=0.0)
-    h = np.array([f.h for f in fit_flights(t, s, no_air)])
-    assert np.max(np.abs(h / apex - 1)) > 1e-4
+    with pytest.raises(ValueError, match=r"do not fit one free flight: rms 0.000\d+ m"):
+        fit_flights(t, s, no_air)
+    # with a tenth of the drag missing, the misfit is inside the camera's resolution:
+    # the flights are returned, and visibly biased
+    weaker = DRAGGY.replace(eta_air=0.95 * float(DRAGGY.eta_air))
+    h = np.array([f.h for f in fit_flights(t, s, weaker)])
+    assert np.max(np.abs(h / apex - 1)) > 1e-5
 
 
 def test_record_starting_in_flight():
@@ -199,8 +205,12 @@ def test_schiller_naumann_first_order(h):
     assert fit.h == pytest.approx(h, rel=2e-6)
     assert fit.E == pytest.approx(m * g * h, rel=2e-6)
     assert fit.t_a == pytest.approx(0.0, abs=5e-5)  # the odd part of the drag moves t_a
-    (stokes_only,) = fit_flights(tt, s, params.replace(drag="stokes"))
-    assert abs(fit.h / h - 1) < abs(stokes_only.h / h - 1) / 4
+    try:
+        (stokes_only,) = fit_flights(tt, s, params.replace(drag="stokes"))
+    except ValueError as error:  # the highest flight: Stokes misses by more than a camera's
+        assert "do not fit one free flight" in str(error) and h > 0.02  # noise: refused
+    else:
+        assert abs(fit.h / h - 1) < abs(stokes_only.h / h - 1) / 4
 
 
 # --- noisy records: coverage and bias -----------------------------------------------------------

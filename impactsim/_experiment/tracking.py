@@ -206,25 +206,38 @@ def _fit_flights(t, s, params, margin, min_frames):
 
     threshold = s_c + margin
 
-    # a piece that starts in the record's first run (or a lost track after it) may hold
-    # the grain at rest before its release
+    # the record may start with the grain at rest before its release: a piece that starts
+    # in the record's first run, or just after it (a lost track while held), is fitted both
+    # ways, by the segmentation (judging cuts and joins) and for the result alike
     first_runs = runs(s > threshold)
-    releasing = first_runs[0][1] + MAX_GAP if first_runs and first_runs[0][0] == 0 else 0
+    releasing = first_runs[0][1] + MAX_GAP if first_runs and first_runs[0][0] == 0 else -1
+
+    fitted = {}  # the segmentation asks for the same frames again (cut, join, rejection)
+
+    def fit(frames):
+        """(p, rss, k_eff, held, converged) of one flight in `frames`."""
+        key = np.asarray(frames, np.int64).tobytes()
+        if key not in fitted:
+            fitted[key] = _fit_both_ways(frames)
+        return fitted[key]
+
+    def _fit_both_ways(frames):
+        tf, sf = t[frames], s[frames]
+        p, rss, k_eff, converged = _fit_one(params, tf, sf, g, k, held=False)
+        if frames[0] <= releasing:
+            p_r, rss_r, k_r, conv_r = _fit_one(params, tf, sf, g, k, held=True)
+            if rss_r <= rss + RELEASE_CHI2 * noise**2:
+                return p_r, rss_r, k_r, True, conv_r
+        return p, rss, k_eff, False, converged
 
     def one_flight(frames):
-        """The fit `Segmenter` asks for; near the record's start, the release too."""
-        tf, sf = t[frames], s[frames]
-        p, rss, k_eff, _ = _fit_one(params, tf, sf, g, k, held=False)
-        held = False
-        if frames[0] <= releasing:
-            p_r, rss_r, k_r, _ = _fit_one(params, tf, sf, g, k, held=True)
-            if rss_r <= rss + RELEASE_CHI2 * noise**2:
-                p, rss, k_eff, held = p_r, rss_r, k_r, True
-        model, _ = _model(tf, p[0], p[1], g, k_eff, held)
+        """What `Segmenter` asks of a flight: rss, threshold crossings, residuals."""
+        p, rss, k_eff, held, _ = fit(frames)
+        model, _ = _model(t[frames], p[0], p[1], g, k_eff, held)
         above = p[0] - threshold
         half = math.sqrt(2.0 * above / g) if above > 0 else math.nan
         rise = math.nan if held else p[1] - half  # a release does not rise
-        return rss, (rise, p[1] + half), sf - model
+        return rss, (rise, p[1] + half), s[frames] - model
 
     fits, skipped = [], []
     for frames, outliers in Segmenter(t, s, threshold, noise, one_flight).flights():
@@ -244,13 +257,7 @@ def _fit_flights(t, s, params, margin, min_frames):
                 f"{stop}) rejected as outliers: {outliers.tolist()}",
                 stacklevel=2,
             )
-        tf, sf = t[frames], s[frames]
-        p, rss, k_eff, converged = _fit_one(params, tf, sf, g, k, held=False)
-        held = False
-        if start == 0:
-            p_r, rss_r, k_r, conv_r = _fit_one(params, tf, sf, g, k, held=True)
-            if rss_r <= rss + RELEASE_CHI2 * noise**2:
-                p, rss, k_eff, converged, held = p_r, rss_r, k_r, conv_r, True
+        p, rss, k_eff, held, converged = fit(frames)
         if not converged:
             warnings.warn(
                 f"fit_flights: Gauss-Newton did not converge for the flight in frames "
@@ -265,6 +272,7 @@ def _fit_flights(t, s, params, margin, min_frames):
             f"s_c + margin = {s_c + margin:.6g} m in the record"
         )
 
+    _check_one_flight_each(t, fits, noise)
     dof = sum(len(frames) - 2 for frames, *_ in fits)
     sigma_noise = math.sqrt(sum(rss for _, _, _, rss, *_ in fits) / dof)
     out = []
@@ -299,6 +307,35 @@ def _fit_flights(t, s, params, margin, min_frames):
             )
         )
     return out, skipped
+
+
+# [m]: the least noise `_check_one_flight_each` judges a misfit against: a camera's
+# tracking noise is 5-20 um; a merged pair of flights misses by the bounce's height
+MISFIT_FLOOR = 5e-6
+
+
+def _check_one_flight_each(t, fits, noise) -> None:
+    """Refuse a piece that one free flight does not describe: its residuals far beyond the
+    record's robust noise, at least `MISFIT_FLOOR` (chi^2 past its mean by more than ~8
+    standard deviations). Its apex energy would be wrong, and its residuals would inflate
+    every reported sigma. Two flights merged leave residuals of the bounce's height (0.1 mm
+    and more); the floor keeps a noise-free synthetic record from being refused for the
+    flight model's own micrometres (a Stokes fit of a Schiller-Naumann flight)."""
+    variance = max(noise, MISFIT_FLOOR) ** 2
+    for frames, _, _, rss, *_ in fits:
+        dof = len(frames) - 2
+        chi2 = rss / variance
+        if chi2 > dof + 8.0 * math.sqrt(2.0 * dof) + 50.0:
+            start, stop = int(frames[0]), int(frames[-1]) + 1
+            raise ValueError(
+                f"fit_flights: frames [{start}, {stop}) (t = {t[start]:.6g} to "
+                f"{t[stop - 1]:.6g} s) do not fit one free flight: rms "
+                f"{math.sqrt(rss / len(frames)):.3g} m against a tracking noise of "
+                f"{math.sqrt(variance):.3g} m (chi^2 = {chi2:.4g} for {dof} degrees of "
+                "freedom). Two bounces merged where no frame saw the impact and no kink "
+                "showed it, a grain the drag law of params does not describe, or a record "
+                "of something else: check the record (and params.drag)."
+            )
 
 
 def apex_energies(
