@@ -22,6 +22,13 @@ from impactsim.cli import main
 GOOD_MAP = "E_n,E_next,sigma\n1e-6,8e-7,1e-9\n8e-7,6e-7,1e-9\n6e-7,4.5e-7,1e-9\n"
 RECORD_T = np.arange(40) / 500.0  # a short tracked record: frames of a rising flight
 RECORD_S = 5e-3 + 0.2 * RECORD_T - 0.5 * 9.81 * RECORD_T**2
+# a record of something else: a grain on a spring, not in free flight (10 um of noise)
+WOBBLE_T = np.arange(200) / 500.0
+WOBBLE_S = (
+    6e-3
+    + 2e-3 * np.sin(2 * np.pi * 3 * WOBBLE_T)
+    + 1e-5 * np.random.default_rng(1).standard_normal(200)
+)
 
 
 def _file(folder, name, text):
@@ -148,6 +155,12 @@ CASES = [
         lambda d: im.fit_flights(RECORD_T, 0 * RECORD_S, Params()),
         ValueError,
         r"no flight",
+    ),
+    (
+        "a record of something else",
+        lambda d: im.fit_flights(WOBBLE_T, WOBBLE_S, Params()),
+        ValueError,
+        r"do not fit one free flight: rms .* against a tracking noise of (9\.\d+e-06|1\.\d+e-05) m",
     ),
     ("one impact time", lambda d: im.from_bounce_times([0.1], Params()), ValueError, r"at least 2"),
     # return-map CSV files
