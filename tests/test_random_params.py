@@ -1,5 +1,7 @@
-"""Every valid parameter set finishes: a seeded draw over wide physical ranges (the ranges
-of `benchmarks/bench_random_params.py`, which runs 10^4 of them), both geometries."""
+"""Every valid parameter set finishes: seeded draws of 10^4 sets over wide physical ranges
+(those of `benchmarks/bench_random_params.py`), films for half of them, both geometries.
+Each draw runs through one program in batches of 600 (300): compiled once, the 10^4 sets
+take ~10 s."""
 
 import sys
 from pathlib import Path
@@ -13,7 +15,7 @@ from bench_random_params import OUTPUTS, draw, run_batch, stokes_line  # noqa: E
 
 @pytest.fixture(scope="module")
 def drawn():
-    fields, speeds = draw(600, seed=12)
+    fields, speeds = draw(10_000, seed=12)
     return fields, run_batch(fields, speeds, chunk=600)
 
 
@@ -29,7 +31,7 @@ def test_every_set_finishes_with_finite_outputs(drawn):
 
 
 def test_two_spheres_finish_too():
-    fields, speeds = draw(300, seed=13)
+    fields, speeds = draw(10_000, seed=13)
     out = run_batch(fields, speeds, chunk=300, geometry="sphere-sphere")
     assert np.all(out["code"] == 0), np.unique(out["code"], return_counts=True)
     assert np.all([np.isfinite(out[k]) for k in OUTPUTS])
