@@ -180,19 +180,34 @@ import numpy as np, jax
 import impactsim as im
 from impactsim._sweep.blocks import _local_devices
 from impactsim._sweep.sweeps import sweep
-assert len(_local_devices(0)) == 4
+assert len(_local_devices(0)) == DEVICES
 ds = sweep(im.Params(), {"Vt": np.array(VOLUMES), "v_in": np.linspace(0.03, 1.5, 128)},
            chunk=128, progress=False)
 print(json.dumps({name: ds[name].values.astype(float).tolist() for name in ds.data_vars}))
 """
 
 
-def test_four_forced_devices_equal_one(reference):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+def _sweep_in_a_new_process(devices: int) -> dict:
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     code = textwrap.dedent(FORCED_DEVICES).replace("VOLUMES", repr(VOLUMES.tolist()))
-    four = last_json(run_python(["-c", code], env))
-    # to rounding, not bitwise: XLA may vectorise a quarter of the batch differently
-    # (one element of 640 once differed by one ulp)
+    return last_json(run_python(["-c", code.replace("DEVICES", str(devices))], env))
+
+
+def test_a_new_process_gives_the_same_bits(reference):
+    # the same inputs in the same batches: bit for bit, NaN where NaN (JSON keeps every bit
+    # of a float64)
+    again = _sweep_in_a_new_process(1)
+    for name in reference.data_vars:
+        expected = reference[name].values.astype(float)
+        np.testing.assert_array_equal(np.asarray(again[name]), expected, err_msg=name)
+
+
+def test_four_forced_devices_equal_one(reference):
+    four = _sweep_in_a_new_process(4)
+    # to rounding, not bitwise: a member's last bits depend on the size of the batch it is
+    # computed in (one device with blocks of 32 differs from blocks of 128 in 2-6 % of the
+    # elements, by up to 4e-14 relative, as 4 devices with shards of 32 do), so a sweep's
+    # bits are reproducible for one device count and block size, not across them
     for name in reference.data_vars:
         expected = reference[name].values.astype(float)
         got = np.asarray(four[name])
