@@ -38,7 +38,8 @@ VOLUMES = np.array([0.0, 0.01, 0.1, 0.25, 0.5])
 
 
 def small_sweep(**kwargs):
-    return sweep(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK, progress=False, **kwargs)
+    kwargs = {"chunk": CHUNK, "progress": False} | kwargs
+    return sweep(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -202,12 +203,20 @@ def test_a_new_process_gives_the_same_bits(reference):
         np.testing.assert_array_equal(np.asarray(again[name]), expected, err_msg=name)
 
 
+def test_the_block_size_does_not_change_the_bits(reference):
+    # blocks of 30 points, padded to whole vectors (`blocks.SHARD_MULTIPLE`): unpadded, a
+    # batch of 30 rounded ~2 % of the values differently from the batch of 128
+    again = small_sweep(chunk=30)
+    for name in reference.data_vars:
+        expected = reference[name].values.astype(float)
+        np.testing.assert_array_equal(again[name].values.astype(float), expected, err_msg=name)
+
+
 def test_four_forced_devices_equal_one(reference):
     four = _sweep_in_a_new_process(4)
-    # to rounding, not bitwise: a member's last bits depend on the size of the batch it is
-    # computed in (one device with blocks of 32 differs from blocks of 128 in 2-6 % of the
-    # elements, by up to 4e-14 relative, as 4 devices with shards of 32 do), so a sweep's
-    # bits are reproducible for one device count and block size, not across them
+    # to rounding, not bitwise: with whole-vector shards the block size no longer moves the
+    # bits (above), but the program XLA partitions for 4 devices still rounds ~1 % of the
+    # values differently (up to 4e-14 relative) from the one-device program
     for name in reference.data_vars:
         expected = reference[name].values.astype(float)
         got = np.asarray(four[name])

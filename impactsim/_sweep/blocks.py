@@ -22,6 +22,14 @@ from .spec import IMPACT_SWEEP_OUTPUTS, SweepSpec
 
 # --- one block ----------------------------------------------------------------------------
 
+# Every device's shard is padded to a multiple of this many points. XLA's CPU loops run
+# whole vectors of float64 and a scalar remainder that rounds some functions differently:
+# measured, batches of 24, 32 and 96 impacts give the same bits for the same member, a batch
+# of 30 differs in the last bits of ~2 % of its values. With whole vectors only (8 float64
+# in AVX-512; 16 leaves room for unrolling), a sweep's bits do not depend on the block
+# size or the device count. At most 15 padded points per shard.
+SHARD_MULTIPLE = 16
+
 
 def _impact_outputs(result) -> dict:
     losses = jnp.stack([getattr(result, f"loss_{c}") for c in CHANNELS])
@@ -89,7 +97,8 @@ def compute_block(spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
     n = mesh[0].size
     devices = _local_devices(spec.devices)
     size = int(np.prod(spec.block))
-    size = -(-size // len(devices)) * len(devices)  # shards of one size
+    unit = len(devices) * SHARD_MULTIPLE
+    size = -(-size // unit) * unit  # shards of one size, each a multiple of SHARD_MULTIPLE
     swept = {}
     for name, column in zip(spec.names, mesh):
         flat = column.reshape(-1)
