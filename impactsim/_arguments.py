@@ -1,12 +1,14 @@
 """The command line's arguments and errors: `--set`, `--grid`, `--prior`/`--start` parsed
-into the package's values, the errors a command may meet turned into a one-line message
-and a non-zero exit (no traceback), and a Dask client that is closed however a sweep ends."""
+into the package's values, the errors a command may meet (`USER_ERRORS`, which `main` turns
+into a one-line message and a non-zero exit, no traceback), and a Dask client that is closed
+however a sweep ends."""
 
 from __future__ import annotations
 
 import contextlib
 
 from ._core.results import SimulationError
+from ._inference.fit_result import FitError
 from ._model.params import FIELD_RANGES, Params
 
 TRUE_WORDS, FALSE_WORDS = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
@@ -29,9 +31,8 @@ def parse_sets(items: list[str]) -> dict:
         elif name == "clamp":
             word = value.strip().lower()
             if word not in TRUE_WORDS + FALSE_WORDS:
-                raise SystemExit(
-                    f"--set clamp: {value!r} is not a yes or no ({TRUE_WORDS + FALSE_WORDS})"
-                )
+                words = ", ".join(TRUE_WORDS + FALSE_WORDS)
+                raise SystemExit(f"--set clamp: {value!r} is not a yes or no ({words})")
             changes[name] = word in TRUE_WORDS
         elif name in STATIC_FIELDS:
             changes[name] = value.strip()
@@ -43,31 +44,19 @@ def parse_sets(items: list[str]) -> dict:
 
 def params_of(args) -> Params:
     """The `Params` of a command's `--set` items."""
-    try:
-        return Params(**parse_sets(args.set))
-    except ValueError as error:
-        raise SystemExit(f"error: {one_line(error)}") from None
+    return Params(**parse_sets(args.set))
 
 
-# what a command may meet that is the user's input or the model's verdict, not a bug: these
-# end the command with their message; anything else is a bug and keeps its traceback
-USER_ERRORS = (ValueError, OSError, SimulationError, FloatingPointError, ImportError)
+# what a command may meet that is the user's input or the model's verdict, not a bug: `main`
+# ends the command with its message on one line; anything else is a bug and keeps its
+# traceback
+USER_ERRORS = (ValueError, OSError, SimulationError, FitError, FloatingPointError, ImportError)
 
 
 def one_line(error: BaseException) -> str:
     """The error's message on one line (a multi-line message joined with `; `)."""
     lines = [line.strip() for line in str(error).splitlines() if line.strip()]
     return "; ".join(lines) or type(error).__name__
-
-
-def reporting(fn, *args, **kwargs):
-    """Call `fn`; bad input and run-time model errors become a one-line message."""
-    from ._inference.fit_result import FitError  # the inference family: only when fitting
-
-    try:
-        return fn(*args, **kwargs)
-    except (*USER_ERRORS, FitError) as error:
-        raise SystemExit(f"error: {one_line(error)}") from None
 
 
 def pairs(items: list[str], what: str) -> dict[str, list[float]]:
@@ -141,6 +130,6 @@ def dask_client(address: str):
             stack.callback(cluster.close)
             client = distributed.Client(cluster)
         else:
-            client = reporting(distributed.Client, address)
+            client = distributed.Client(address)
         stack.callback(client.close)
         yield client

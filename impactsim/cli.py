@@ -18,7 +18,6 @@ from ._arguments import (
     pairs,
     params_of,
     parse_grid,
-    reporting,
 )
 from ._core.files import atomic_write
 from ._core.results import to_host
@@ -30,7 +29,7 @@ from .report import channel_table, drop_table
 
 def cmd_impact(args) -> None:
     params = params_of(args)
-    result = to_host(reporting(impact, params, args.v_in))
+    result = to_host(impact(params, args.v_in))
     print(channel_table(result, f"One impact at {args.v_in} m/s"))
 
 
@@ -40,14 +39,14 @@ def cmd_reproduce(args) -> None:
     v_drop = math.sqrt(2 * float(params.g) * H0)
     print("impactsim: the paper's experiment (Fingerle & Herminghaus), 1 mm glass bead on")
     print("wet glass, Vt = 0.25, eps = 0.82 (the package's defaults)\n")
-    one = to_host(reporting(impact, params, 0.6))
+    one = to_host(impact(params, 0.6))
     print(channel_table(one, "1. One impact at 0.6 m/s, the paper's example"))
     print()
     title = (
         f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
         f"{v_drop:.4f} m/s)"
     )
-    print(drop_table(to_host(reporting(drop, params, H0, args.bounces)), title))
+    print(drop_table(to_host(drop(params, H0, args.bounces)), title))
     print("\nClosed forms (impactsim.closed_forms) for these parameters:")
     rows = [
         ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
@@ -67,14 +66,14 @@ def cmd_drop(args) -> None:
     if args.plot:  # the trajectory carries its drop: one simulation for table and figures
         from ._experiment.trajectory import trajectory
 
-        traj = reporting(trajectory, params, args.height, args.bounces)
+        traj = trajectory(params, args.height, args.bounces)
         result = traj.drop
     else:
-        result = reporting(drop, params, args.height, args.bounces)
+        result = drop(params, args.height, args.bounces)
     title = f"A drop from {args.height * 100:g} cm, {args.bounces} bounces at most"
     print(drop_table(to_host(result), title))
     if args.plot:
-        reporting(_plot_drop, params, args, traj)
+        _plot_drop(params, args, traj)
 
 
 def _plot_drop(params, args, traj) -> None:
@@ -116,15 +115,15 @@ def cmd_track(args) -> None:
     from ._experiment.tracking import consecutive_apex_energies, read_track_csv
 
     params = params_of(args)
-    t, s = reporting(read_track_csv, args.trajectory)
-    E, sigma = reporting(consecutive_apex_energies, t, s, params)
+    t, s = read_track_csv(args.trajectory)
+    E, sigma = consecutive_apex_energies(t, s, params)
     comment = (
         f"apex energies tracked by impactsim track from {args.trajectory} "
         f"(m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2, "
         f"s_c = {float(params.s_c):.6g} m)"
     )
-    data = reporting(ReturnMap.from_apex_energies, E, sigma, comment=comment)
-    reporting(data.write_csv, args.out)
+    data = ReturnMap.from_apex_energies(E, sigma, comment=comment)
+    data.write_csv(args.out)
     print(f"{len(E)} apexes, {len(data)} return-map points -> {args.out}")
     print(f"  {'n':>3}{'E_n [uJ]':>14}{'sigma [uJ]':>12}")
     for n, (e, sig) in enumerate(zip(E, sigma)):
@@ -139,8 +138,7 @@ def cmd_sensitivity(args) -> None:
     wrt = tuple(args.wrt.split(",")) if args.wrt else DEFAULT_WRT
     if args.height is None and args.v_in is None:
         raise SystemExit("error: give --v-in (one impact) or --height (a drop)")
-    sens = reporting(
-        sensitivity,
+    sens = sensitivity(
         params,
         args.v_in,
         H0=args.height,
@@ -155,7 +153,7 @@ def cmd_sensitivity(args) -> None:
     if args.plot:
         from . import plots
 
-        reporting(plots.plot_tornado, sens, outputs[0], path=args.plot)
+        plots.plot_tornado(sens, outputs[0], path=args.plot)
         print(f"wrote {args.plot} (tornado chart of {outputs[0]})")
 
 
@@ -169,8 +167,8 @@ def _fit_spec(args):
             raise SystemExit(
                 "error: with a fit.toml, give --free/--set/--prior/--start in the file"
             )
-        return reporting(load_fit_file, args.source)
-    data = reporting(ReturnMap.read_csv, args.source)
+        return load_fit_file(args.source)
+    data = ReturnMap.read_csv(args.source)
     free = tuple(x.strip() for x in (args.free or "eps,Vt,delta").split(",") if x.strip())
     priors = {}
     for name, numbers in pairs(args.prior, "--prior").items():
@@ -196,7 +194,7 @@ def cmd_fit(args) -> None:
     spec = _fit_spec(args)
     print(f"fitting {spec.title}: free {', '.join(spec.free)}")
     print("(the first fit with these options compiles the model: ~30 s on 2 cores, then cached)")
-    fit = reporting(spec.run)
+    fit = spec.run()
     print(fit.report())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -217,7 +215,7 @@ def cmd_fit(args) -> None:
             E_n = np.asarray(data.E_n)
             lowest = float(p.m * p.g * p.h_film) * (1 + 1e-9) + 1e-15
             grid = np.linspace(max(E_n.min() * 0.8, lowest), E_n.max() * 1.05, 48)
-            curves[name] = (grid, np.asarray(reporting(return_map, p, grid)))
+            curves[name] = (grid, np.asarray(return_map(p, grid)))
         synthetic = any("SYNTHETIC" in d.comment.upper() for d in fit.data.values())
         title = spec.title + (
             " [SYNTHETIC data]" if synthetic and "SYNTHETIC" not in spec.title.upper() else ""
@@ -246,8 +244,7 @@ def cmd_sweep(args) -> None:
     print("(the first block compiles the model: about half a minute on 2 cores)")
     start = time.perf_counter()
     with dask_client(args.dask) as client:  # closed however the sweep ends
-        ds = reporting(
-            sweep,
+        ds = sweep(
             params,
             grid,
             outputs,
@@ -282,7 +279,7 @@ def cmd_sweep(args) -> None:
         from . import plots
 
         x, y = (args.x or None), (args.y or None)
-        reporting(plots.plot_sweep, ds, x, y, path=args.plot)
+        plots.plot_sweep(ds, x, y, path=args.plot)
         print(f"wrote {args.plot}")
 
 
@@ -389,7 +386,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         args.func(args)
-    except USER_ERRORS as error:  # one a command did not expect: still one line, no traceback
+    except USER_ERRORS as error:  # the user's input or the model's verdict: one line
         raise SystemExit(f"error: {one_line(error)}") from None
     except KeyboardInterrupt:
         # files are written atomically: what was there before the command is intact
