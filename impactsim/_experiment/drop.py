@@ -158,11 +158,16 @@ def check_drop_params(params: Params):
         raise ValueError(f"a drop needs gravity: Params.g = {np.asarray(g)!r} must be > 0")
 
 
+def _shown(arr: np.ndarray) -> str:
+    """A height for a message: a number, or a list of numbers."""
+    return f"{float(arr)!r}" if arr.ndim == 0 else f"{arr.tolist()!r}"
+
+
 def _check_height(params: Params, H0, name="H0"):
     if isinstance(H0, jax.core.Tracer):
         return
     arr = np.asarray(H0, dtype=float)
-    shown = f"{float(arr)!r}" if arr.ndim == 0 else f"{arr.tolist()!r}"
+    shown = _shown(arr)
     h_film = params.h_film
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} = {shown} m must be finite")
@@ -172,16 +177,20 @@ def _check_height(params: Params, H0, name="H0"):
         raise ValueError(
             f"{name} = {shown} m must be above the film (h_film = {float(np.max(h_film))!r} m)"
         )
+
+
+def _check_release(params: Params, H0):
+    """A drop starts above the bridge's reach: released within it, the first apex lies where
+    no bounce can rise to (a bounce's apex is above the rupture gap)."""
     s_c = params.s_c
-    if name == "H0" and not isinstance(s_c, jax.core.Tracer):
-        # released within the bridge's reach, the first apex lies where no bounce can rise
-        # to (a bounce's apex is above the rupture gap): not the experiment a drop models
-        s_c = np.asarray(s_c)
-        if np.any(arr <= s_c):
-            raise ValueError(
-                f"H0 = {shown} m is below the rupture distance s_c = {float(np.max(s_c)):.4g} m "
-                "of the liquid bridge: a drop starts above it"
-            )
+    if isinstance(H0, jax.core.Tracer) or isinstance(s_c, jax.core.Tracer):
+        return
+    arr, s_c = np.asarray(H0, dtype=float), np.asarray(s_c)
+    if np.any(arr <= s_c):
+        raise ValueError(
+            f"H0 = {_shown(arr)} m is below the rupture distance s_c = {float(np.max(s_c)):.4g} m "
+            "of the liquid bridge: a drop starts above it"
+        )
 
 
 def check_options(params, solver, flight_method, segments=False, creep=None):
@@ -202,6 +211,7 @@ def prepare_drop(params, H0, bounces, solver, flight, segments=False):
         raise ValueError(f"bounces must be a positive int, got {bounces!r}")
     check_drop_params(params)
     _check_height(params, H0)
+    _check_release(params, H0)
     opts = check_options(params, solver, flight, segments)
     return params, jnp.asarray(H0, jnp.float64), int(bounces), opts
 
