@@ -83,20 +83,23 @@ def drag_rate(params: Params) -> Batched:
     return 6.0 * jnp.pi * params.eta_air_eff * params.R / params.m
 
 
-def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike):
+def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike, xp=jnp):
     """Gap and speed at time `t` of a flight from gap `s0` and speed `v0` (Stokes drag).
 
     s(t) = s0 + v0 t phi1(k t) - g t^2 phi2(k t), v(t) = v0 exp(-k t) - g t phi1(k t),
-    exact for linear drag, for either sign of t.
+    exact for linear drag, for either sign of t. `xp=numpy` evaluates it on the host (a
+    camera record: eager jax would compile each operation anew for each frame count).
 
     **Returns:**
 
     `(s, v)` [m, m/s].
     """
-    x = drag_rate(params) * t
-    g = params.g
-    s = s0 + v0 * t * phi1(x) - g * t**2 * phi2(x)
-    v = v0 * jnp.exp(-x) - g * t * phi1(x)
+    rate, g = drag_rate(params), params.g
+    if xp is not jnp:
+        rate, g = float(rate), float(g)
+    x = rate * t
+    s = s0 + v0 * t * phi1(x, xp) - g * t**2 * phi2(x, xp)
+    v = v0 * xp.exp(-x) - g * t * phi1(x, xp)
     return s, v
 
 

@@ -8,20 +8,24 @@ Stokes closed form (flights) or by integrating that segment's own force law from
 
 from __future__ import annotations
 
+import contextlib
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .._core.results import check_result
+from .._compile import aot
+from .._core.results import SimulationError, check_result
 from .._model.clocks import Scales
 from .._model.impact import SEGMENT_PHASES
 from .._model.laws import Coefficients, flight_law
 from .._model.params import Params
 from .._model.phases import scaled_field
 from .._solver.options import SolverOptions, solver_options
-from .drop import DropResult, drop_program, prepare_drop
+from .drop import DropResult, _drop_as_dict, _drop_from_dict, drop_program, prepare_drop
 from .flight import _check_method, fall, stokes_path
 
 # Segment kinds, as stored per frame in `Trajectory.segment`.
@@ -80,8 +84,33 @@ def _integrate_law(law_index, coef: Coefficients, s0, v0, L, V, ts, rtol, atol):
         saveat=diffrax.SaveAt(ts=scaled_ts),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         max_steps=1_000_000,
+        throw=False,  # no host callback in the program (so it can be exported): NaN instead
     )
-    return sol.ys[:, 0] * L, sol.ys[:, 1] * V
+    failed = sol.result != diffrax.RESULTS.successful
+    return tuple(jnp.where(failed, jnp.nan, sol.ys[:, i] * unit) for i, unit in enumerate((L, V)))
+
+
+@contextlib.contextmanager
+def _checks_as_nan():
+    """diffrax checks its inputs with equinox's `error_if`, a host callback that `jax.export`
+    cannot serialize: while the sampler is traced, a failed check gives NaN instead (which
+    `_sample` refuses), so the program can be kept for the next process."""
+    import equinox._errors as errors  # the switch EQX_ON_ERROR sets at import
+
+    before = getattr(errors, "EQX_ON_ERROR", None)
+    if before is None:  # another equinox: trace with its callbacks (not exported)
+        yield
+        return
+    errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        errors.EQX_ON_ERROR = before
+
+
+def _sampled(inputs, tolerances):
+    s, v = _integrate_law(*inputs, *tolerances)
+    return {"s": s, "v": v}
 
 
 def _sample(law, coef, s0, v0, L, V, dt, solver: SolverOptions):
@@ -96,14 +125,18 @@ def _sample(law, coef, s0, v0, L, V, dt, solver: SolverOptions):
         part = dt[lo : lo + _CHUNK]
         padded = np.full(_CHUNK, part[-1])
         padded[: len(part)] = part
-        s, v = _integrate_law(
-            index,
-            coef,
-            *(jnp.float64(x) for x in (s0, v0, L, V)),
-            jnp.asarray(padded),
-            solver.rtol,
-            solver.atol,
-        )
+        inputs = (index, coef, *(np.float64(x) for x in (s0, v0, L, V)), padded)
+        tolerances = (solver.rtol, solver.atol)
+        with _checks_as_nan():
+            out = aot.call(
+                "trajectory.sample",
+                functools.partial(_sampled, tolerances=tolerances),
+                inputs,
+                tolerances,
+            )
+        s, v = out["s"], out["v"]
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(v))):
+            raise SimulationError(f"trajectory: sampling a {law.__name__} segment failed")
         s_out[lo : lo + len(part)] = np.asarray(s)[: len(part)]
         v_out[lo : lo + len(part)] = np.asarray(v)[: len(part)]
     return s_out, v_out
@@ -142,7 +175,15 @@ def trajectory(
     if not np.isfinite(t0):
         raise ValueError(f"t0 = {t0!r} must be finite")
     request = prepare_drop(params, H0, bounces, solver_options(solver), flight, segments=True)
-    result, seg = drop_program(*request)
+    params, H0, bounces, opts = request
+
+    def run(params, H0):  # the drop and its segments, as one program a later process loads
+        result, seg = drop_program(params, H0, bounces, opts)
+        return _drop_as_dict(result) | {f"segment.{k}": x for k, x in seg.items()}
+
+    out = aot.call_with_params("trajectory.drop", run, params, H0, static=(bounces, opts))
+    seg = {k.split(".", 1)[1]: x for k, x in out.items() if k.startswith("segment.")}
+    result = _drop_from_dict({k: x for k, x in out.items() if not k.startswith("segment.")})
     check_result(result.result, "trajectory")
     method = _check_method(params, flight)
     m, g = float(params.m), float(params.g)
@@ -163,8 +204,7 @@ def trajectory(
     def flight_piece(start, end, s0, v0):
         def evaluate(dt):
             if method == "closed-form":
-                s, v = stokes_path(params, s0, v0, jnp.asarray(dt))
-                return np.asarray(s), np.asarray(v)
+                return stokes_path(params, s0, v0, np.asarray(dt), xp=np)
             L = max(abs(s0), 1e-6)
             return _sample(flight_law, coef_flight, s0, v0, L, 1.0, dt, request[3].solver)
 
