@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from ._arguments import (
@@ -22,7 +21,6 @@ from ._arguments import (
 from ._core.files import atomic_write
 from ._core.results import to_host
 from ._experiment.drop import drop
-from ._model import closed_forms
 from ._model.impact import impact
 from .report import channel_table, drop_table
 
@@ -34,31 +32,16 @@ def cmd_impact(args) -> None:
 
 
 def cmd_reproduce(args) -> None:
+    from . import paper, paper_figures
+
     params = params_of(args)
-    H0 = args.height
-    v_drop = math.sqrt(2 * float(params.g) * H0)
-    print("impactsim: the paper's experiment (Fingerle & Herminghaus), 1 mm glass bead on")
-    print("wet glass, Vt = 0.25, eps = 0.82 (the package's defaults)\n")
-    one = to_host(impact(params, 0.6))
-    print(channel_table(one, "1. One impact at 0.6 m/s, the paper's example"))
-    print()
-    title = (
-        f"2. A drop from {H0 * 100:g} cm (free fall without air would hit at sqrt(2 g H0) = "
-        f"{v_drop:.4f} m/s)"
-    )
-    print(drop_table(to_host(drop(params, H0, args.bounces)), title))
-    print("\nClosed forms (impactsim.closed_forms) for these parameters:")
-    rows = [
-        ("capillary loss, exact integral", closed_forms.capillary_loss(params)),
-        ("  the paper's printed form", closed_forms.capillary_loss_paper(params)),
-        ("  the paper's F0 R sqrt(V)", closed_forms.capillary_loss_paper_rounded(params)),
-        (
-            "air loss of a 2 cm flight (Stokes)",
-            closed_forms.air_loss_flight(params, float(params.m * params.g) * H0),
-        ),
-    ]
-    for label, value in rows:
-        print(f"  {label:<38}{float(value) * 1e6:>10.4f} uJ")
+    print("impactsim: Fingerle & Herminghaus, 'Mechanisms of dissipation in wet granular")
+    print("matter' (arXiv:0708.2597), reproduced: a 1 mm glass bead on wet glass, water,")
+    print(f"eps = {float(params.eps):g}, Vt = {float(params.Vt):g} (docs/model.md, section 12)\n")
+    print(paper.format_table(paper.paper_table(params)))
+    print(f"\nThe paper's figures (and the loss per channel), to {args.out}/:", flush=True)
+    paper_figures.reproduce(args.out, params, progress=lambda line: print(line, flush=True))
+    print(f"written: {', '.join(f'{name}.png/.pdf' for name in paper_figures.FIGURES)}")
 
 
 def cmd_drop(args) -> None:
@@ -316,8 +299,7 @@ def main(argv: list[str] | None = None) -> None:
     p_impact.add_argument("--v-in", type=float, required=True, help="impact speed [m/s]")
     p_impact.set_defaults(func=cmd_impact)
     p_repro = sub.add_parser("reproduce", parents=[common], help="the paper's experiment")
-    p_repro.add_argument("--height", type=float, default=0.02, help="release height [m]")
-    p_repro.add_argument("--bounces", type=int, default=12, help="impacts at most")
+    p_repro.add_argument("--out", default="reproduced", help="folder for the figures")
     p_repro.set_defaults(func=cmd_reproduce)
     p_drop = sub.add_parser("drop", parents=[common], help="a drop: apex energies, losses")
     p_drop.add_argument("--height", type=float, default=0.02, help="release gap [m]")

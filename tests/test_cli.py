@@ -18,12 +18,6 @@ def test_impact_command_prints_the_channel_table(capsys):
         assert label in out
 
 
-def test_reproduce_prints_both_impacts_and_the_paper_forms(capsys):
-    main(["reproduce"])
-    out = capsys.readouterr().out
-    assert "0.6264" in out and "0.2035 uJ" in out and "0.2760 uJ" in out
-
-
 @pytest.mark.parametrize(
     "argv,message",
     [

@@ -50,7 +50,8 @@ def test_gravity_during_contact_lowers_restitution_like_v_to_minus_six_fifths():
 
 
 def test_air_loss_per_flight_matches_first_order_stokes():
-    """From apex n to apex n+1 the air takes half a flight at each energy (section 5)."""
+    """From apex n to apex n+1 the air takes half a flight at each energy (docs/model.md,
+    section 8)."""
     p = im.Params(Vt=0.0)
     d = im.drop(p, 0.02, BOUNCES)
     E = np.asarray(d.E)

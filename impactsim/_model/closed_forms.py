@@ -1,6 +1,7 @@
 """Closed forms of the loss channels: the integrator's test oracles.
 
-Also the paper's own printed forms, so that users can see where they differ (section 8).
+Also the paper's own printed forms, so that users can see where they differ (docs/model.md,
+sections 8 and 12).
 """
 
 from __future__ import annotations
