@@ -4,6 +4,9 @@ wrong numbers fails). The figures run once per module (`reproduced`)."""
 
 import math
 import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +15,6 @@ from scipy.integrate import quad
 
 import impactsim as im
 from impactsim import paper, paper_figures
-from impactsim.cli import main
 
 P = im.Params()
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -171,11 +173,20 @@ def test_the_loss_channels_close_the_ledger(reproduced):
     assert np.all(data["loss_visc[oil]"] > 5 * data["loss_visc[water]"])
 
 
-def test_the_command_prints_the_table_and_writes_the_figures(tmp_path, capsys, reproduced):
-    main(["reproduce", "--out", str(tmp_path)])
-    out = capsys.readouterr().out
-    assert "0.2035" in out and "discrepant" in out and "ten times" in out
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+def test_the_installed_command_prints_the_table_and_writes_the_figures(tmp_path, reproduced):
+    """`impactsim reproduce` as a user runs it: the console script of the installed package
+    (in CI, a fresh venv's), in a new process, exit status 0."""
+    script = shutil.which("impactsim", path=os.path.dirname(sys.executable)) or shutil.which(
+        "impactsim"
+    )
+    command = [script] if script else [sys.executable, "-m", "impactsim.cli"]
+    out = subprocess.run(
+        [*command, "reproduce", "--out", str(tmp_path / "figures")],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "0.2035" in out.stdout and "discrepant" in out.stdout and "ten times" in out.stdout
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == sorted(
         f"{name}.{suffix}" for name in paper_figures.FIGURES for suffix in ("pdf", "png")
     )
 
