@@ -53,6 +53,7 @@ from ._model.impact import impact as impact  # noqa: E402
 from ._model.params import Params as Params  # noqa: E402
 from ._model.restitution import alpha_closed_form as alpha_closed_form  # noqa: E402
 from ._model.restitution import alpha_from_eps as alpha_from_eps  # noqa: E402
+from ._model.restitution import restitution_clamped as restitution_clamped  # noqa: E402
 from ._model.restitution_ode import restitution_of_alpha as restitution_of_alpha  # noqa: E402
 from ._solver.options import SolverOptions as SolverOptions  # noqa: E402
 from ._sweep.sweeps import sweep as sweep  # noqa: E402  (xarray, zarr, dask: when a sweep runs)
@@ -94,5 +95,6 @@ __all__ = [
     "EPS_MIN",
     "alpha_closed_form",
     "alpha_from_eps",
+    "restitution_clamped",
     "restitution_of_alpha",
 ]

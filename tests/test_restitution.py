@@ -7,6 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import impactsim as im
+from impactsim import EPS_MIN, restitution_clamped
 
 EPS = jnp.array([0.3, 0.5, 0.82, 0.9, 0.99])
 
@@ -120,3 +121,23 @@ def test_eps_outside_the_table_is_refused():
     assert np.isnan(jax.jit(im.alpha_from_eps)(0.5 * im.EPS_MIN))
     with pytest.raises(ValueError, match="eps"):
         im.Params(eps=0.5 * im.EPS_MIN)
+
+
+@pytest.mark.parametrize("alpha", [0.01, 0.1471, 0.5, 1.0, 2.0, 2.2, 5**0.5, 2.3, 3.0, 10.0, 60.0])
+def test_clamped_closed_form_is_the_contact_ode(alpha):
+    """z = x^(5/4) in the time dtau = x^(1/4) dt is a linear oscillator (see
+    `restitution_clamped`): its exact restitution against scipy's integration of the
+    contact itself and against the package's own ODE, on both sides of alpha = sqrt(5)."""
+    exact = float(restitution_clamped(alpha))
+    assert exact == pytest.approx(scipy_restitution(alpha, clamp=True), rel=1e-9)
+    assert exact == pytest.approx(float(im.restitution_of_alpha(alpha)), rel=1e-11)
+
+
+def test_the_tabulated_inverse_against_the_clamped_closed_form():
+    """The Chebyshev table of alpha(eps) is exact to ~1e-13 in eps by the closed form too
+    (an oracle independent of the ODE the table was made from)."""
+    eps = np.geomspace(EPS_MIN, 1.0, 400)[:-1]
+    alpha = im.alpha_from_eps(jnp.asarray(eps))
+    np.testing.assert_allclose(restitution_clamped(alpha), eps, rtol=2e-12, atol=2e-13)
+    # alpha = 3: q = 1, tau = ln(3.6 - 1 + 2.4) = ln 5, so eps = 5^(-3/2) exactly
+    assert float(restitution_clamped(3.0)) == pytest.approx(1 / 125**0.5, rel=1e-14)

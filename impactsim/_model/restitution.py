@@ -111,6 +111,33 @@ def alpha_closed_form(eps: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]
     return jnp.sqrt(5.0) * log_eps / jnp.sqrt(log_eps**2 + jnp.pi**2)
 
 
+def restitution_clamped(alpha: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
+    """The restitution of the clamped contact x'' = -x^(3/2) - alpha x^(1/4) x', exactly.
+
+    In the time tau with dtau = x^(1/4) dt, z = x^(5/4) obeys the linear oscillator
+    z'' + alpha z' + 5/4 z = 0, and the velocity is 4/5 z'. The clamped force
+    z^(1/5) (z + 4/5 alpha z') vanishes where tan(w tau) = -1.6 a w / (1 - 1.6 a^2)
+    (a = alpha / 2, w = sqrt(5/4 - a^2)), and there |z'| has fallen by exactly exp(-a tau):
+    eps = exp(-a tau), tau = (pi - atan2(1.6 a w, 1 - 1.6 a^2)) / w for alpha < sqrt(5);
+    above it (q = sqrt(a^2 - 5/4)) tau = ln(1.6 a^2 - 1 + 1.6 a q) / q. The grain then
+    coasts, force-free, out of the overlap. A test oracle for the tabulated `alpha(eps)`,
+    which the model inverts numerically (`restitution_of_alpha`).
+    """
+    a = 0.5 * jnp.asarray(alpha, jnp.float64)
+    disc = 1.25 - a**2
+    under = disc > 0
+    w = jnp.sqrt(jnp.where(under, disc, 1.0))
+    q = jnp.sqrt(jnp.where(under, 1.0, -disc))
+    tau_under = (jnp.pi - jnp.arctan2(1.6 * a * w, 1.0 - 1.6 * a**2)) / w
+    over = jnp.where(under, 2.0, a)  # a safe a above the critical damping
+    # atanh(1.6 a q / (1.6 a^2 - 1)) = ln(1.6 a^2 - 1 + 1.6 a q), as (1.6 a^2 - 1)^2 -
+    # (1.6 a q)^2 = 1: no cancellation at strong damping
+    tau_over = jnp.log(1.6 * over**2 - 1.0 + 1.6 * over * q) / q
+    critical = 1.6 * a / (1.6 * a**2 - 1.0)  # both forms' limit at alpha = sqrt(5)
+    tau = jnp.where(jnp.abs(disc) < 1e-12, critical, jnp.where(under, tau_under, tau_over))
+    return jnp.exp(-a * tau)
+
+
 def _alpha_tabulated(eps):
     """alpha(eps) of the clamped law from `_CLAMPED_TABLE` (Clenshaw's recurrence)."""
     table = jnp.asarray(_CLAMPED_TABLE)
