@@ -42,7 +42,7 @@ def test_no_host_callback_in_impact_drop_fit_and_sweep_programs():
     _no_callback(_solve_jit.lower(_residuals, z0, args, 1e-8, 200))
     spec = sweeps.make_spec(P, {"v_in": [0.3, 0.6]}, outputs=("v_out",))
     key = (spec.mode, ("v_in",), spec.options, spec.outputs, 8, spec.solver)
-    program, _ = blocks._program(key, 2, tuple(jax.devices()[:1]))
+    program = blocks._program(key)
     _no_callback(program.lower({k: np.float64(v) for k, v in spec.base}, {"v_in": np.ones(2)}))
 
 

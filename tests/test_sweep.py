@@ -213,14 +213,12 @@ def test_the_block_size_does_not_change_the_bits(reference):
 
 
 def test_four_forced_devices_equal_one(reference):
+    # bit for bit: every device runs the one-device program on its whole-vector shard (a
+    # program partitioned over the 4 devices rounded ~1 % of the values differently)
     four = _sweep_in_a_new_process(4)
-    # to rounding, not bitwise: with whole-vector shards the block size no longer moves the
-    # bits (above), but the program XLA partitions for 4 devices still rounds ~1 % of the
-    # values differently (up to 4e-14 relative) from the one-device program
     for name in reference.data_vars:
         expected = reference[name].values.astype(float)
-        got = np.asarray(four[name])
-        np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(four[name]), expected, err_msg=name)
 
 
 DASK_GRID = {"Vt": np.linspace(0.0, 0.5, 12), "v_in": np.linspace(0.03, 1.5, 128)}

@@ -1,5 +1,6 @@
-"""One block of a sweep on this process's JAX devices: the compiled `jit(vmap(...))`
-program over a 1-D device mesh, the checks of a block's results, and the progress line."""
+"""One block of a sweep on this process's JAX devices: one compiled `jit(vmap(...))`
+program run on every device's shard, the checks of a block's results, and the progress
+line."""
 
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._compile import compiler
 from .._core.results import code_of, message_of
@@ -52,8 +52,8 @@ def _drop_outputs(result) -> dict:
 
 
 @functools.lru_cache(maxsize=8)
-def _program(spec_key: tuple, size: int, devices: tuple):
-    """The compiled block evaluator for one sweep definition and block size: the fixed
+def _program(spec_key: tuple):
+    """The compiled evaluator of one device's shard, for one sweep definition: the fixed
     parameters are inputs, not constants, so a new value never recompiles."""
     mode, names, options, outputs, bounces, solver = spec_key
     options = dict(options)
@@ -69,11 +69,12 @@ def _program(spec_key: tuple, size: int, devices: tuple):
             out = _drop_outputs(result)
         return {name: out[name] for name in outputs}
 
-    mesh = Mesh(np.asarray(devices), ("points",))
-    spread = NamedSharding(mesh, PartitionSpec("points"))
-    copies = NamedSharding(mesh, PartitionSpec())
-    program = compiler.jit(jax.vmap(one, in_axes=(None, 0)), in_shardings=(copies, spread))
-    return program, spread
+    # one one-device program, dispatched to every device on its own shard (asynchronously,
+    # so they run at once): a device's loops end when its own members are done, not with
+    # the slowest of all devices, and its bits are a one-device block's. (A program XLA
+    # partitions over the devices, by sharding or shard_map, rounded ~1 % of the values
+    # differently, by up to 4e-14.)
+    return compiler.jit(jax.vmap(one, in_axes=(None, 0)))
 
 
 def _local_devices(count: int) -> tuple:
@@ -113,13 +114,20 @@ def compute_block(spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
         spec.bounces,
         spec.solver,
     )
-    program, spread = _program(key, size, devices)
+    program = _program(key)
     base = {k: np.float64(v) for k, v in spec.base}
-    result = program(base, {k: jax.device_put(v, spread) for k, v in swept.items()})
+    shard = size // len(devices)
+    running = [
+        program(
+            jax.device_put(base, device),
+            {k: jax.device_put(v[i * shard : (i + 1) * shard], device) for k, v in swept.items()},
+        )
+        for i, device in enumerate(devices)
+    ]  # every device at work before the first result is waited for
+    result = {name: np.concatenate([np.asarray(r[name]) for r in running]) for name in running[0]}
     block_shape = mesh[0].shape
     return {
-        name: np.asarray(value)[:n].reshape(block_shape + np.shape(value)[1:])
-        for name, value in result.items()
+        name: value[:n].reshape(block_shape + value.shape[1:]) for name, value in result.items()
     }
 
 

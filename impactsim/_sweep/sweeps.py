@@ -3,8 +3,8 @@
 A sweep is the Cartesian product of 1-D grids of `Params` fields and the impact speed
 `"v_in"` (impact sweeps) or the release gap `"H0"` (drop sweeps). The grid is cut into
 rectangular blocks of at most `chunk` points; every block goes through one compiled
-`jit(vmap(...))` program of one shape (edge blocks are padded), spread over a 1-D mesh of
-all local JAX devices by `NamedSharding`. Memory is bounded by one block, whatever the grid.
+`jit(vmap(...))` program of one shape (edge blocks are padded), cut into one shard per local
+JAX device and run on all of them at once. Memory is bounded by one block, whatever the grid.
 
 With `out="sweep.zarr"` each finished block goes to a Zarr store at once, with a flag, so an
 interrupted sweep resumes where it stopped and never recomputes a finished block; with
@@ -63,8 +63,8 @@ def sweep(
     - `v_in`, `H0`: the impact speed [m/s] or release gap [m] when not swept.
     - `bounces`: impacts per drop (drop sweeps).
     - `chunk`: the most grid points per block: memory is bounded by one block.
-    - `devices`: spread each block over this many local JAX devices (0: all of them),
-      through a 1-D mesh and `NamedSharding`. Results do not depend on it.
+    - `devices`: spread each block over this many local JAX devices (0: all of them), one
+      shard each, all running at once. Results do not depend on it, to the bit.
     - `client`: a `dask.distributed.Client`: blocks run as tasks on its workers (each uses
       its own devices); a lost worker's blocks are rerun. None: in this process.
     - `out`: a Zarr store path. Every finished block is written at once and flagged; with
