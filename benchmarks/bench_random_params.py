@@ -20,9 +20,9 @@ tighter than the model's (at the same tolerance the reference's capture times we
 exact: 1.8e-5 off, against 1e-8 for the model's), one process per core, each case printed
 as it ends (`--reference-limit`: seconds a case may take). `--stiff-cost`: a batch of 10^4
 impacts without a film, timed beside the same batch with 1 % of it replaced by creeping
-grains (medians of 3). `--gradients K`: forward derivatives of every output by (eta,
-delta, h_film, v_in) for K sets, all finite? `--stokes [PNG]`: eps_wet against the Stokes
-number 0.1-10^4 through a film in one batch
+grains (medians of 3). `--gradients K`: the derivative of every output along one
+direction that moves every field and v_in at once (forward mode), for K sets, all finite?
+`--stokes [PNG]`: eps_wet against the Stokes number 0.1-10^4 through a film in one batch
 (and its plot).
 """
 
@@ -58,10 +58,24 @@ def draw(n: int, seed: int) -> tuple[dict, np.ndarray]:
     return fields, log_uniform(1e-3, 20)
 
 
+# a fixed direction in log-parameters (every field and v_in moved at once, by different
+# amounts and signs): a derivative of any output that is NaN or inf with respect to any
+# of them makes this directional derivative NaN or inf too
+DIRECTION = dict(
+    zip(FIELDS + ("v_in",), (0.9, -0.7, 0.3, 0.5, -0.4, 0.6, 0.8, -0.5, 0.7, 0.4, -0.6))
+)
+
+
 def run_batch(
-    fields: dict, speeds: np.ndarray, chunk: int = 2000, geometry: str = "sphere-plate"
+    fields: dict,
+    speeds: np.ndarray,
+    chunk: int = 2000,
+    geometry: str = "sphere-plate",
+    directional: bool = False,
 ) -> dict:
-    """Every set through one vmapped program: a dict of numpy arrays (outputs, code, creep)."""
+    """Every set through one vmapped program: a dict of numpy arrays (outputs, code, creep);
+    `directional`: also `d_<output>`, each output's derivative along `DIRECTION` (d ln p
+    for every field and v_in at once, forward mode), in the same program."""
     import jax
     import jax.numpy as jnp
 
@@ -78,7 +92,16 @@ def run_batch(
         values = {k: getattr(out, k) for k in OUTPUTS + ("E_in", "num_steps", "stuck")}
         return dict(values, code=code_of(out.result), creeps=creeping)
 
-    program = jax.jit(jax.vmap(one))
+    def with_derivatives(f, v):
+        def floats(log_scale):  # the outputs at p * exp(log_scale * DIRECTION)
+            moved = {k: f[k] * jnp.exp(log_scale * DIRECTION[k]) for k in FIELDS}
+            out = one(moved, v * jnp.exp(log_scale * DIRECTION["v_in"]))
+            return {k: out[k] for k in OUTPUTS}, out
+
+        _, along, out = jax.jvp(floats, (0.0,), (1.0,), has_aux=True)
+        return dict(out, **{f"d_{k}": along[k] for k in OUTPUTS})
+
+    program = jax.jit(jax.vmap(with_derivatives if directional else one))
     n = len(speeds)
     parts = []
     for start in range(0, n, chunk):
@@ -273,25 +296,17 @@ def stiff_cost(rounds: int = 3) -> None:
 
 
 def gradients(fields, speeds, k: int) -> None:
-    import jax
-    import jax.numpy as jnp
-
-    import impactsim as im
-
-    def outputs(live, f, v):
-        params = im.Params(**dict(f, eta=live[0], delta=live[1], h_film=live[2]))
-        out = im.impact(params, live[3], throw=False)
-        return jnp.stack([getattr(out, key) for key in OUTPUTS])
-
-    def jac(f, v):
-        live = jnp.stack([f["eta"], f["delta"], f["h_film"], v])
-        return jax.jacfwd(outputs)(live, f, v)
-
+    """The first `k` sets again, each output with its derivative along `DIRECTION`: a NaN
+    or inf in any derivative by any field or v_in shows up there."""
     idx = np.arange(min(k, len(speeds)))
-    batch = {key: jnp.asarray(fields[key][idx]) for key in FIELDS}
-    J = np.asarray(jax.jit(jax.vmap(jac))(batch, jnp.asarray(speeds[idx])))
-    bad = ~np.all(np.isfinite(J.reshape(len(idx), -1)), axis=1)
-    print(f"{len(idx)} sets, d(outputs)/d(eta, delta, h_film, v_in): {bad.sum()} not finite")
+    start = time.perf_counter()
+    out = run_batch({key: fields[key][idx] for key in FIELDS}, speeds[idx], directional=True)
+    elapsed = time.perf_counter() - start
+    bad = ~np.all([np.isfinite(out[f"d_{key}"]) for key in OUTPUTS], axis=0)
+    print(
+        f"{len(idx)} sets, d(outputs) along a direction moving every field and v_in: "
+        f"{bad.sum()} not finite ({elapsed:.0f} s, compilation included)"
+    )
 
 
 def stokes_line(n: int = 64, v_in: float = 0.5, h_film: float = 50e-6, Vt: float = 0.05):
