@@ -82,3 +82,14 @@ def test_track_command_reports_bad_files(tmp_path):
     with pytest.raises(SystemExit) as info:
         main(["track", str(bad)])
     assert "line 3" in str(info.value)
+
+
+def test_python_dash_m_impactsim_is_the_command_line():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "impactsim", "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert "reproduce" in out.stdout and "sweep" in out.stdout
