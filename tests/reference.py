@@ -48,9 +48,22 @@ def _constants(params: Params, alpha: float | None) -> dict[str, float]:
 
 def _air(c, v):
     force = -c["air"] * v
+    Re = c["sn"] * abs(v)
     if c["drag"] == "schiller-naumann":
-        force *= 1 + 0.15 * (c["sn"] * abs(v)) ** 0.687
+        force *= 1 + 0.15 * Re**0.687
+    elif c["drag"] == "morrison":  # C_D Re / 24, C_D as Morrison (2013) prints it
+        force *= morrison_cd(Re) * Re / 24 if Re > 0 else 1.0
     return force
+
+
+def morrison_cd(Re):
+    """Morrison's (2013) drag coefficient of a sphere, as printed (Re < 10^6)."""
+    return (
+        24 / Re
+        + 2.6 * (Re / 5.0) / (1 + (Re / 5.0) ** 1.52)
+        + 0.411 * (Re / 2.63e5) ** -7.94 / (1 + (Re / 2.63e5) ** -8.00)
+        + 0.25 * (Re / 1e6) / (1 + Re / 1e6)
+    )
 
 
 def _forces(phase, c, s, v):

@@ -195,7 +195,7 @@ def _scipy_path(p, s0, v0, t):
     return sol.y[0, -1], sol.y[1, -1]
 
 
-@pytest.mark.parametrize("drag", ["stokes", "schiller-naumann"])
+@pytest.mark.parametrize("drag", ["stokes", "schiller-naumann", "morrison"])
 def test_integrated_path_against_scipy_and_the_closed_form(drag):
     p = im.Params(drag=drag)
     starts = [(0.02, 0.0, 0.0), (0.02, 0.0, 0.05), (1e-4, 0.55, 0.03), (1e-4, 0.55, 0.11)]
@@ -251,3 +251,38 @@ def test_the_users_tolerances_reach_integrated_flights():
         assert duration == pytest.approx(sol.t_events[0][0], rel=max(100 * r, 1e-9))
     with pytest.raises(ValueError, match="rtol"):
         flight.rise(p, 0.6, rtol=0.0)
+
+
+def test_morrison_is_the_printed_drag_curve():
+    """`drag="morrison"`: C_D = 24 factor / Re against Morrison's (2013) curve as printed
+    (tests/reference.py), over Re 1e-3 to 1e6; near Schiller-Naumann where both hold
+    (two different fits of the same curve: they differ by up to 12.5 % near Re = 2, by 10 %
+    at Re = 1000); the drag crisis."""
+    from impactsim._model.forces import drag_factor
+
+    from reference import morrison_cd
+
+    p = im.Params()
+    Re = np.geomspace(1e-3, 1e6, 61)
+    v = Re * float(p.eta_air) / (float(p.rho_air) * 2 * float(p.R))
+    factor = np.asarray(drag_factor(jnp.asarray(v), p.eta_air, p.R, p.rho_air, "morrison"))
+    np.testing.assert_allclose(24 * factor / Re, [morrison_cd(x) for x in Re], rtol=1e-12)
+    sn = np.asarray(drag_factor(jnp.asarray(v), p.eta_air, p.R, p.rho_air, "schiller-naumann"))
+    low = Re <= 800
+    assert np.all(np.abs(factor[low] / sn[low] - 1) < 0.13)
+    assert float(drag_factor(0.0, p.eta_air, p.R, p.rho_air, "morrison")) == 1.0
+    grad = jax.grad(lambda u: drag_factor(u, p.eta_air, p.R, p.rho_air, "morrison"))(0.0)
+    assert np.isfinite(float(grad))  # at the apex (v = 0) too
+    cd = dict(zip(Re, 24 * factor / Re))
+    crisis = [c for r, c in cd.items() if 3e5 <= r <= 6e5]
+    assert max(crisis) < 0.5 * cd[Re[Re >= 1e5][0]]
+
+
+@pytest.mark.parametrize("v_in", [0.6, 5.0])
+def test_an_impact_with_morrison_drag_closes_its_ledger(v_in):
+    p = im.Params(drag="morrison")
+    hit = im.impact(p, v_in)
+    assert abs(float(hit.ledger_residual)) < 1e-9
+    sn = im.impact(p.replace(drag="schiller-naumann"), v_in)
+    # the same impact, a little less air at Re ~ 80, more at Re ~ 700 (factor 0.95-1.07)
+    assert 0.9 < float(hit.loss_air / sn.loss_air) < 1.1

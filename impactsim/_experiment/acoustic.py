@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from .._model.forces import schiller_naumann_factor
+from .._model.forces import drag_factor
 from .._model.params import Params
 from .checks import _check_params, _check_times
 from .flight import phi1, phi2, stokes_apex_height
@@ -22,9 +22,9 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
     speed v and returns at time T has v T phi1(k T) = g T^2 phi2(k T), so
     v = g T phi2(k T) / phi1(k T) in closed form (the same as solving
     t_rise(v) + t_fall(h(v)) = T), and h = `flight.rise(params, v).height`.
-    With `drag="schiller-naumann"` params the rate is linearised as in `fit_flights`:
-    k_eff = k times the Schiller-Naumann factor at the flight's RMS speed v / sqrt(3),
-    iterated to a fixed point (first order).
+    With another drag law (`drag="schiller-naumann"` or `"morrison"`) the rate is
+    linearised as in `fit_flights`: k_eff = k times the law's factor at the flight's RMS
+    speed v / sqrt(3), iterated to a fixed point (first order).
 
     Drag enters only at second order: it shortens the rise by as much as it lengthens the
     fall, to first order, and a flight of apex h lasts 2 t0 (1 + (k t0)^2 / 36),
@@ -70,7 +70,7 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
     for _ in range(50):
         v = launch_speed(k_eff)
         factor = np.asarray(
-            schiller_naumann_factor(v / math.sqrt(3.0), params.eta_air, params.R, params.rho_air)
+            drag_factor(v / math.sqrt(3.0), params.eta_air, params.R, params.rho_air, params.drag)
         )
         k_new = k * factor
         done = np.max(np.abs(k_new - k_eff) / k_new) <= 1e-13

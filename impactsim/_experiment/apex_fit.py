@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._model.forces import schiller_naumann_factor
+from .._model.forces import drag_factor
 from .flight import phi1, phi2
 
 _RTOL = 1e-12
@@ -96,14 +96,15 @@ def _release_start(t, s, g, k):
 
 
 def _k_eff(params, k, t, p, g, held):
-    """Effective linear drag rate: Stokes, or Stokes times Schiller-Naumann at the RMS speed."""
+    """Effective linear drag rate: Stokes, or Stokes times the drag law's factor at the RMS
+    speed."""
     if params.drag == "stokes":
         return k
     _, slope = _model(t, p[0], p[1], g, k, held)
     if held:
         slope = slope[t > p[1]]
     v_rms = float(np.sqrt(np.mean(slope**2))) if slope.size else 0.0
-    factor = schiller_naumann_factor(v_rms, params.eta_air, params.R, params.rho_air)
+    factor = drag_factor(v_rms, params.eta_air, params.R, params.rho_air, params.drag)
     return k * float(factor)
 
 

@@ -161,8 +161,9 @@ def fit_flights(
     tau = t - t_a, the flight through an apex at (t_a, h) under gravity and Stokes drag
     (k = 6 pi eta_air R / m, `flight.drag_rate`): exact for Stokes drag, for
     either sign of tau. Gauss-Newton from the vertex of a parabola fit, converged to ~1e-12
-    relative. With `drag="schiller-naumann"` the drag is linearised: k_eff = k times the
-    Schiller-Naumann factor at the flight's RMS speed (iterated with the fit). That is first
+    relative. With another drag law (`"schiller-naumann"`, `"morrison"`) the drag is
+    linearised: k_eff = k times the law's factor at the flight's RMS speed (iterated with
+    the fit). That is first
     order in the drag's nonlinearity; its error on h is small because, to first order, any
     drag law changes the flight by a part odd in tau, which moves t_a but hardly h.
 

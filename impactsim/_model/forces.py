@@ -82,6 +82,37 @@ def schiller_naumann_factor(
     return jnp.where(has_air, 1.0 + 0.15 * safe_power(Re, 0.687), 1.0)
 
 
+def morrison_factor(v: ArrayLike, eta_air: ArrayLike, R: ArrayLike, rho_air: ArrayLike) -> Batched:
+    """Drag over Stokes drag, C_D Re / 24, with Morrison's (2013) fit of the standard drag
+    curve of a sphere, valid for Re < 10^6 (the drag crisis near 3e5 included):
+
+    C_D = 24/Re + 2.6 (Re/5) / (1 + (Re/5)^1.52)
+          + 0.411 (Re/263000)^-7.94 / (1 + (Re/263000)^-8) + 0.25 (Re/10^6) / (1 + Re/10^6).
+
+    The third term is written as x^0.06 / (1 + x^8), x = Re/263000, which is the same and
+    finite at Re = 0 (1 without air)."""
+    has_air = eta_air > 0
+    Re = rho_air * jnp.abs(v) * 2.0 * R / jnp.where(has_air, eta_air, 1.0)
+    fifth, crisis, high = Re / 5.0, Re / 263_000.0, Re / 1e6
+    wake = 2.6 * fifth / (1.0 + safe_power(fifth, 1.52))
+    drop = 0.411 * safe_power(crisis, 0.06) / (1.0 + crisis**8)
+    rise = 0.25 * high / (1.0 + high)
+    return jnp.where(has_air, 1.0 + Re / 24.0 * (wake + drop + rise), 1.0)
+
+
+def drag_factor(
+    v: ArrayLike, eta_air: ArrayLike, R: ArrayLike, rho_air: ArrayLike, law: str = "stokes"
+) -> Batched:
+    """The drag law `law` over Stokes drag at speed `v`: 1, Schiller-Naumann's or Morrison's."""
+    if law == "stokes":
+        return jnp.ones_like(jnp.asarray(v, jnp.float64))
+    if law == "schiller-naumann":
+        return schiller_naumann_factor(v, eta_air, R, rho_air)
+    if law == "morrison":
+        return morrison_factor(v, eta_air, R, rho_air)
+    raise ValueError(f"unknown drag law {law!r}")
+
+
 def air_drag(
     v: ArrayLike,
     eta_air: ArrayLike,
@@ -89,10 +120,8 @@ def air_drag(
     rho_air: ArrayLike,
     law: str = "stokes",
 ) -> Batched:
-    """Air drag on the sphere: Stokes, or Stokes times the Schiller-Naumann factor."""
+    """Air drag on the sphere: Stokes drag times the factor of `law` (`drag_factor`)."""
     force = stokes_drag(v, eta_air, R)
-    if law == "schiller-naumann":
-        force = force * schiller_naumann_factor(v, eta_air, R, rho_air)
-    elif law != "stokes":
-        raise ValueError(f"unknown drag law {law!r}")
-    return force
+    if law == "stokes":
+        return force
+    return force * drag_factor(v, eta_air, R, rho_air, law)

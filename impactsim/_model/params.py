@@ -15,7 +15,7 @@ from .._core.ranges import FIELD_RANGES, describe_range, in_range
 from .restitution import alpha_from_eps
 
 GEOMETRIES = ("sphere-plate", "sphere-sphere")
-DRAG_LAWS = ("stokes", "schiller-naumann")
+DRAG_LAWS = ("stokes", "schiller-naumann", "morrison")
 BRIDGE_MODELS = ("static",)
 
 
@@ -54,7 +54,8 @@ class Params(eqx.Module):
     - `eta_air`, `rho_air`: air viscosity [Pa s] and density [kg/m^3].
     - `geometry`: `"sphere-plate"` (the experiment) or `"sphere-sphere"` (two equal grains).
     - `clamp`: clamp the contact force at >= 0 (a contact can push, never pull).
-    - `drag`: `"stokes"` or `"schiller-naumann"` air drag.
+    - `drag`: air drag, `"stokes"` (Re << 1), `"schiller-naumann"` (Re < 800) or
+      `"morrison"` (the standard drag curve to Re = 10^6: real balls).
     - `bridge`: `"static"` (quasi-static Willett bridge).
     """
 
