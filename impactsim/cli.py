@@ -98,6 +98,11 @@ def cmd_track(args) -> None:
     from ._experiment.tracking import consecutive_apex_energies, read_track_csv
 
     params = params_of(args)
+    if (args.trajectory is None) == (args.impact_times is None):
+        raise SystemExit("error: give a tracked record (a t,s CSV) or --impact-times FILE")
+    if args.impact_times is not None:
+        _track_impact_times(params, args)
+        return
     t, s = read_track_csv(args.trajectory)
     E, sigma = consecutive_apex_energies(t, s, params)
     comment = (
@@ -111,6 +116,30 @@ def cmd_track(args) -> None:
     print(f"  {'n':>3}{'E_n [uJ]':>14}{'sigma [uJ]':>12}")
     for n, (e, sig) in enumerate(zip(E, sigma)):
         print(f"  {n:>3}{e * 1e6:>14.6f}{sig * 1e6:>12.6f}")
+
+
+def _track_impact_times(params, args) -> None:
+    """The acoustic method: apex energies from the intervals between impacts, per drop,
+    and their consecutive pairs as one return map (no sigma: timing errors are unknown)."""
+    import numpy as np
+
+    from ._experiment.acoustic import from_bounce_times, read_impact_times
+    from ._experiment.returnmap import ReturnMap
+
+    drops = read_impact_times(args.impact_times)
+    energies = {name: from_bounce_times(times, params) for name, times in drops.items()}
+    E_n = np.concatenate([E[:-1] for E in energies.values()])
+    E_next = np.concatenate([E[1:] for E in energies.values()])
+    comment = (
+        f"apex energies from impact times (acoustic method, drag {params.drag}) by impactsim "
+        f"track --impact-times {args.impact_times}: {len(drops)} drop(s), "
+        f"m = {float(params.m):.6g} kg, g = {float(params.g):g} m/s^2"
+    )
+    data = ReturnMap(E_n, E_next, comment=comment)
+    data.write_csv(args.out)
+    print(f"{len(drops)} drop(s), {len(data)} return-map points -> {args.out}")
+    for name, E in energies.items():
+        print(f"  {name}: E_n [uJ] = " + ", ".join(f"{e * 1e6:.6g}" for e in E))
 
 
 def cmd_sensitivity(args) -> None:
@@ -308,9 +337,14 @@ def main(argv: list[str] | None = None) -> None:
     p_drop.add_argument("--out", default=".", help="folder for the figures")
     p_drop.set_defaults(func=cmd_drop)
     p_track = sub.add_parser(
-        "track", parents=[common], help="a tracked record t,s -> a return-map CSV"
+        "track", parents=[common], help="a tracked record t,s (or impact times) -> a return-map CSV"
     )
-    p_track.add_argument("trajectory", help="CSV with the header t,s (seconds, metres)")
+    p_track.add_argument("trajectory", nargs="?", help="CSV with the header t,s (seconds, metres)")
+    p_track.add_argument(
+        "--impact-times",
+        metavar="FILE.csv",
+        help="impact instants instead (the acoustic method): one column per drop [s]",
+    )
     p_track.add_argument("--out", default="return_map.csv", help="return-map CSV to write")
     p_track.set_defaults(func=cmd_track)
     p_fit = sub.add_parser(

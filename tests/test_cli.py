@@ -93,3 +93,36 @@ def test_python_dash_m_impactsim_is_the_command_line():
     )
     assert out.returncode == 0, out.stderr
     assert "reproduce" in out.stdout and "sweep" in out.stdout
+
+
+def test_track_impact_times_writes_the_acoustic_return_map(tmp_path, capsys):
+    """`impactsim track --impact-times`: one column per drop (a shorter one ends in empty
+    cells), each drop's energies from `from_bounce_times`, their pairs in one return map."""
+    import numpy as np
+
+    import impactsim as im
+    from impactsim._experiment.acoustic import from_bounce_times
+
+    g = 9.81  # a dry bead: intervals shrinking by eps = 0.9, two drops from different heights
+    drops = {
+        "high": np.cumsum([0.0] + [2 * np.sqrt(2 * 0.02 / g) * 0.9**n for n in range(6)]),
+        "low": 1.0 + np.cumsum([0.0] + [2 * np.sqrt(2 * 0.01 / g) * 0.9**n for n in range(4)]),
+    }
+    drops = {name: [float(x) for x in t] for name, t in drops.items()}
+    rows = ["high,low"] + [
+        f"{drops['high'][k]!r},{drops['low'][k]!r}"
+        if k < len(drops["low"])
+        else f"{drops['high'][k]!r},"
+        for k in range(len(drops["high"]))
+    ]
+    times = tmp_path / "times.csv"
+    times.write_text("# impact instants [s]\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "map.csv"
+    main(["track", "--impact-times", str(times), "--out", str(out), "--set", "drag=morrison"])
+    assert "2 drop(s), 8 return-map points" in capsys.readouterr().out  # 5 + 3 pairs
+    data = im.ReturnMap.read_csv(out)
+    params = im.Params(drag="morrison")
+    E = [from_bounce_times(t, params) for t in drops.values()]
+    np.testing.assert_array_equal(data.E_n, np.concatenate([e[:-1] for e in E]))
+    np.testing.assert_array_equal(data.E_next, np.concatenate([e[1:] for e in E]))
+    assert data.sigma is None and "acoustic" in data.comment

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 import impactsim as im
 from impactsim import DataFileError, Params
 from impactsim._core.files import atomic_write
+from impactsim._experiment.acoustic import read_impact_times
 from impactsim._experiment.tracking import read_track_csv
 from impactsim._inference.fitfile import load_fit_file
 from impactsim.cli import main
@@ -43,6 +44,10 @@ def _map(folder, text):
 
 def _track(folder, text):
     return read_track_csv(_file(folder, "track.csv", text))
+
+
+def _times(folder, text):
+    return read_impact_times(_file(folder, "times.csv", text))
 
 
 def _fit_file(folder, text, data=GOOD_MAP):
@@ -266,6 +271,56 @@ CASES = [
         r"line 2: expected 2 fields",
     ),
     ("record binary", lambda d: _track(d, b"t,s\n\xff\xff"), DataFileError, r"not UTF-8"),
+    # impact times (the acoustic method)
+    ("times empty", lambda d: _times(d, "# none\n"), DataFileError, r"times.csv: no header"),
+    (
+        "times no names",
+        lambda d: _times(d, "0.1,0.2\n"),
+        DataFileError,
+        r"line 1: the header must name each drop \(e.g. t\), got numbers",
+    ),
+    (
+        "times twice named",
+        lambda d: _times(d, "a,a\n0,0\n1,1\n"),
+        DataFileError,
+        r"line 1: the header must name each drop once",
+    ),
+    (
+        "times text",
+        lambda d: _times(d, "t\n0.1\nsoon\n"),
+        DataFileError,
+        r"line 3: 'soon' in drop 't' is not a number",
+    ),
+    (
+        "times inf",
+        lambda d: _times(d, "t\n0.1\ninf\n"),
+        DataFileError,
+        r"line 3: 'inf' in drop 't' is not finite",
+    ),
+    (
+        "times repeated",
+        lambda d: _times(d, "t\n0.1\n0.1\n"),
+        DataFileError,
+        r"line 3: drop 't': 0.1 s is not after 0.1 s",
+    ),
+    (
+        "times gap",
+        lambda d: _times(d, "a,b\n0,0\n1,\n2,3\n"),
+        DataFileError,
+        r"line 4: drop 'b' goes on after an empty cell",
+    ),
+    (
+        "times one impact",
+        lambda d: _times(d, "a,b\n0,0\n1,\n"),
+        DataFileError,
+        r"line 2: drop 'b' has 1 impact\(s\), needs 2",
+    ),
+    (
+        "times ragged",
+        lambda d: _times(d, "a,b\n0\n"),
+        DataFileError,
+        r"line 2: expected 2 fields, got 1",
+    ),
     # fit definitions (TOML)
     ("TOML empty", lambda d: _fit_file(d, ""), DataFileError, r"'free' is missing"),
     ("TOML invalid", lambda d: _fit_file(d, "free = [eps"), DataFileError, r"not valid TOML"),
@@ -350,6 +405,8 @@ CLI_CASES = [
     (["drop", "--bounces", "0"], r"bounces must be a positive int"),
     (["track", "{d}/nowhere.csv"], r"nowhere.csv: cannot be read"),
     (["track", "{d}/bad_track.csv"], r"bad_track.csv, line 3: non-numeric"),
+    (["track"], r"give a tracked record \(a t,s CSV\) or --impact-times FILE"),
+    (["track", "--impact-times", "{d}/bad_times.csv"], r"bad_times.csv, line 3: 'x' in drop 't'"),
     (["fit", "{d}/bad_map.csv"], r"bad_map.csv, line 1: missing column 'E_next'"),
     (["fit", "{d}/fit.toml"], r"fit.toml: not valid TOML"),
     (["fit", "{d}/good.csv", "--free", "eps,Vt,delta,theta"], r"cannot determine 4 free"),
@@ -364,6 +421,7 @@ CLI_CASES = [
 def cli_files(tmp_path):
     _file(tmp_path, "bad_track.csv", "t,s\n0,1e-3\n0.002,lost\n")
     _file(tmp_path, "bad_map.csv", "E_n\n1\n")
+    _file(tmp_path, "bad_times.csv", "t\n0.1\nx\n")
     _file(tmp_path, "good.csv", GOOD_MAP)
     _file(tmp_path, "fit.toml", "free = [")
     return tmp_path
@@ -424,6 +482,7 @@ _GARBAGE = st.one_of(
 _READERS = {
     "return map": im.ReturnMap.read_csv,
     "tracked record": read_track_csv,
+    "impact times": read_impact_times,
     "fit file": load_fit_file,
 }
 

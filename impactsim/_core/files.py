@@ -52,6 +52,28 @@ def read_text(path: str | os.PathLike) -> str:
     return text
 
 
+def csv_rows(path: str | os.PathLike):
+    """`(line number, stripped fields)` of each CSV row of `path` (read by `read_text`),
+    `#` comment rows and blank rows skipped; a row the csv module cannot parse raises
+    `DataFileError` with its line."""
+    import csv
+    import io
+
+    rows = csv.reader(io.StringIO(read_text(path), newline=None))
+    lineno = 0
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            return
+        except csv.Error as error:
+            raise DataFileError(f"{path}, line {lineno + 1}: not a CSV line ({error})") from None
+        lineno = rows.line_num
+        fields = [field.strip() for field in row]
+        if fields and any(fields) and not fields[0].startswith("#"):
+            yield lineno, fields
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs):
     """Open a temporary file beside `path` for writing; on success, rename it onto `path`.

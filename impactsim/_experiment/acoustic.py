@@ -78,3 +78,69 @@ def from_bounce_times(times, params: Params, *, drag: bool = True) -> np.ndarray
         if done:
             break
     return m * g * stokes_apex_height(k_eff, g, launch_speed(k_eff), np)
+
+
+def read_impact_times(path) -> dict[str, np.ndarray]:
+    """Impact instants from a CSV file: one column per drop, its header naming the drop
+    (any names, e.g. `t` for one drop), seconds; a shorter drop leaves its last cells
+    empty. `#` comment lines and blank lines are skipped.
+
+    Errors are `DataFileError`s naming the file and the 1-based line: no header, repeated
+    names, a wrong number of fields, a value that is not a finite number, a cell after an
+    empty one, a time not after the one before, a drop with fewer than 2 impacts.
+
+    **Returns:** `{name: times}`, float64 numpy arrays, in the file's order.
+    """
+    from .._core.files import DataFileError, csv_rows
+
+    def fail(lineno, message):
+        raise DataFileError(f"{path}, line {lineno}: {message}")
+
+    header, columns, ended, first_line = None, [], [], {}
+    lineno = 0
+    for lineno, fields in csv_rows(path):
+        row = fields
+        if header is None:
+            if any(not f for f in fields) or len(set(fields)) != len(fields):
+                fail(lineno, f"the header must name each drop once, got {','.join(row)!r}")
+            if any(_is_number(f) for f in fields):  # times without a header: the first lost
+                fail(
+                    lineno,
+                    f"the header must name each drop (e.g. t), got numbers {','.join(row)!r}",
+                )
+            header, columns, ended = fields, [[] for _ in fields], [False] * len(fields)
+            continue
+        if len(fields) != len(header):
+            fail(lineno, f"expected {len(header)} fields, got {len(fields)}")
+        for k, field in enumerate(fields):
+            if not field:
+                ended[k] = True
+                continue
+            if ended[k]:
+                fail(lineno, f"drop {header[k]!r} goes on after an empty cell")
+            try:
+                value = float(field)
+            except ValueError:
+                fail(lineno, f"{field!r} in drop {header[k]!r} is not a number")
+            if not math.isfinite(value):
+                fail(lineno, f"{field!r} in drop {header[k]!r} is not finite")
+            if columns[k] and not value > columns[k][-1]:
+                fail(lineno, f"drop {header[k]!r}: {value!r} s is not after {columns[k][-1]!r} s")
+            first_line.setdefault(k, lineno)
+            columns[k].append(value)
+    if header is None:
+        raise DataFileError(f"{path}: no header (one name per drop) and no times")
+    for k, name in enumerate(header):
+        if len(columns[k]) < 2:
+            fail(
+                first_line.get(k, lineno), f"drop {name!r} has {len(columns[k])} impact(s), needs 2"
+            )
+    return {name: np.asarray(col, dtype=np.float64) for name, col in zip(header, columns)}
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

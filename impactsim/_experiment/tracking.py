@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-from .._core.files import DataFileError, read_text
+from .._core.files import DataFileError, csv_rows
 from .._model.params import Params
 from .apex_fit import _fit_one, _model
 from .checks import _check_finite, _check_params, _check_times, _scalar
@@ -378,27 +378,14 @@ def read_track_csv(path) -> tuple[np.ndarray, np.ndarray]:
 
     **Returns:** `(t, s)`, float64 numpy arrays.
     """
-    import csv
-    import io
-
     t, s, header = [], [], None
 
     def fail(lineno, message):
         raise DataFileError(f"{path}, line {lineno}: {message}")
 
-    rows = csv.reader(io.StringIO(read_text(path), newline=None))
-    lineno, last = 0, None
-    while True:
-        try:
-            row = next(rows)
-        except StopIteration:
-            break
-        except csv.Error as error:
-            fail(lineno + 1, f"not a CSV line ({error})")
-        lineno = rows.line_num
-        fields = [field.strip() for field in row]
-        if not fields or all(not f for f in fields) or fields[0].startswith("#"):
-            continue
+    last = None
+    for lineno, fields in csv_rows(path):
+        row = fields
         if header is None:
             if sorted(fields) != ["s", "t"]:
                 fail(lineno, f"the header must be t,s, got {','.join(row)!r}")
