@@ -51,6 +51,8 @@ from ._model import forces as forces  # noqa: E402
 from ._model.impact import ImpactResult as ImpactResult  # noqa: E402
 from ._model.impact import impact as impact  # noqa: E402
 from ._model.params import Params as Params  # noqa: E402
+from ._model.presets import DEM_PRESETS as DEM_PRESETS  # noqa: E402
+from ._model.presets import dem_preset as dem_preset  # noqa: E402
 from ._model.restitution import alpha_closed_form as alpha_closed_form  # noqa: E402
 from ._model.restitution import alpha_from_eps as alpha_from_eps  # noqa: E402
 from ._model.restitution import restitution_clamped as restitution_clamped  # noqa: E402
@@ -87,6 +89,8 @@ __all__ = [
     "sensitivity",
     "sweep",
     "Params",
+    "DEM_PRESETS",
+    "dem_preset",
     "SolverOptions",
     "closed_forms",
     "compiler_options",

@@ -9,10 +9,10 @@ import contextlib
 
 from ._core.results import SimulationError
 from ._inference.fit_result import FitError
-from ._model.params import FIELD_RANGES, Params
+from ._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
 
 TRUE_WORDS, FALSE_WORDS = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
-STATIC_FIELDS = ("bridge", "clamp", "drag", "geometry")
+STATIC_FIELDS = tuple(sorted(STATIC_OPTIONS))
 
 
 def parse_sets(items: list[str]) -> dict:

@@ -16,26 +16,69 @@ from impactsim import Params
 V_FLOOR = 1e-6
 
 
+def willett_full_force(s, Rb, gamma, V, theta):
+    """Willett et al. (2000), appendix eq. A1, as published: F = 2 pi Rb gamma F*, with
+    ln F* = f1 - f2 exp(f3 ln S+ + f4 (ln S+)^2), S+ = (s/2) sqrt(Rb / V), x = ln(V / Rb^3);
+    at s = 0 its limit exp(f1). Written term by term, apart from the package's table."""
+    x, t = math.log(V / Rb**3), theta
+    f1 = (
+        (-0.44507 + 0.050832 * t - 1.1466 * t**2)
+        + (-0.1119 - 0.000411 * t - 0.1490 * t**2) * x
+        + (-0.012101 - 0.0036456 * t - 0.01255 * t**2) * x**2
+        + (-0.0005 - 0.0003505 * t - 0.00029076 * t**2) * x**3
+    )
+    f2 = (
+        (1.9222 - 0.57473 * t - 1.2918 * t**2)
+        + (-0.0668 - 0.1201 * t - 0.22574 * t**2) * x
+        + (-0.0013375 - 0.0068988 * t - 0.01137 * t**2) * x**2
+    )
+    f3 = (
+        (1.268 - 0.01396 * t - 0.23566 * t**2)
+        + (0.198 + 0.092 * t - 0.06418 * t**2) * x
+        + (0.02232 + 0.02238 * t - 0.009853 * t**2) * x**2
+        + (0.0008585 + 0.001318 * t - 0.00053 * t**2) * x**3
+    )
+    f4 = (
+        (-0.010703 + 0.073776 * t - 0.34742 * t**2)
+        + (0.03345 + 0.04543 * t - 0.09056 * t**2) * x
+        + (0.0018574 + 0.004456 * t - 0.006257 * t**2) * x**2
+    )
+    if s <= 0:
+        return 2 * math.pi * Rb * gamma * math.exp(f1)
+    ln_s = math.log(s / 2 * math.sqrt(Rb / V))
+    return 2 * math.pi * Rb * gamma * math.exp(f1 - f2 * math.exp(f3 * ln_s + f4 * ln_s**2))
+
+
 def _constants(params: Params, alpha: float | None) -> dict[str, float]:
     f = {name: float(value) for name, value in params.float_fields().items()}
     two = params.geometry == "sphere-sphere"
     R = f["R"]
     m = 4.0 / 3.0 * math.pi * R**3 * f["rho"]
     Rs, ms = (R / 2, m / 2) if two else (R, m)
-    Rb = 2 * Rs
-    Vw = f["Vt"] * R**3 / Rb**3
+    Rb = R if params.wall_radius == "R" else 2 * Rs  # YADE takes R at a wall
+    V = f["Vt"] * R**3
+    Vw = V / Rb**3
     k = 4.0 / 3.0 * f["E_star"] * math.sqrt(Rs)
     bridge = f["Vt"] > 0
     cbrt = Vw ** (1 / 3)
+    if params.rupture == "lian":  # Lian, Thornton & Adams (1993), on the volume itself
+        s_c = (1 + f["theta"] / 2) * V ** (1 / 3)
+    else:  # Willett et al. (2000) eq. 15
+        s_c = Rb * (1 + f["theta"] / 2) * (cbrt + 0.1 * cbrt**2)
+    full = params.capillary == "willett-full" and bridge
+    if full:
+        F0 = willett_full_force(0.0, Rb, f["gamma"], V, f["theta"])
+    else:
+        F0 = 2 * math.pi * Rb * f["gamma"] * math.cos(f["theta"]) if bridge else 0.0
     return dict(
         ms=ms,
         weight=0.0 if two else m * f["g"],
         k=k,
         c_damp=(float(params.alpha) if alpha is None else alpha) * math.sqrt(ms * k),
-        F0=2 * math.pi * Rb * f["gamma"] * math.cos(f["theta"]) if bridge else 0.0,
+        F0=F0,
         Rb=Rb,
         u=Rb * math.sqrt(Vw) if bridge else 1.0,
-        s_c=Rb * (1 + f["theta"] / 2) * (cbrt + 0.1 * cbrt**2),
+        s_c=s_c,
         visc=6 * math.pi * f["eta"] * Rs**2,
         delta=f["delta"],
         air=0.0 if two else 6 * math.pi * f["eta_air"] * R,
@@ -43,6 +86,9 @@ def _constants(params: Params, alpha: float | None) -> dict[str, float]:
         h_film=f["h_film"],
         bridge=bridge,
         drag=params.drag,
+        bridge_force=(
+            (lambda s: willett_full_force(s, Rb, f["gamma"], V, f["theta"])) if full else None
+        ),
     )
 
 
@@ -79,7 +125,10 @@ def _forces(phase, c, s, v):
         f_cap = -c["F0"]
     elif phase == "withdrawal":
         S = max(s, 0.0) / c["u"]
-        f_cap = -c["F0"] / (1 + 1.05 * S + 2.5 * S * S)
+        if c["bridge_force"] is None:
+            f_cap = -c["F0"] / (1 + 1.05 * S + 2.5 * S * S)
+        else:
+            f_cap = -c["bridge_force"](max(s, 0.0))
         f_visc = -c["visc"] * v / (max(s, 0.0) + c["delta"])
     elif phase == "approach":
         f_visc = -c["visc"] * v / (max(s, 0.0) + c["delta"])

@@ -28,12 +28,14 @@ def _states(rng, n, in_contact):
     return np.column_stack([s, v, losses, extra])
 
 
+@pytest.mark.parametrize("capillary", ["willett", "willett-full"])
 @pytest.mark.parametrize("clamp", [True, False])
 @pytest.mark.parametrize("number", range(4))
-def test_field_and_events_equal_each_phase_law(number, clamp):
-    """At random states, in wet and dry contacts with a film: the machine's field and event
-    conditions are those of the phase (its law, clock and events), to rounding."""
-    params = im.Params(h_film=20e-6, eta=0.05, clamp=clamp)
+def test_field_and_events_equal_each_phase_law(number, clamp, capillary):
+    """At random states, in wet and dry contacts with a film, with each bridge force: the
+    machine's field and event conditions are those of the phase (its law, clock and
+    events), to rounding."""
+    params = im.Params(h_film=20e-6, eta=0.05, clamp=clamp, capillary=capillary)
     phase = CLAMPED[number] if clamp or number != 1 else phases.CONTACT_UNCLAMPED
     coef = laws.Coefficients.from_params(params)
     L, V, v_floor = jnp.asarray(3e-6), jnp.asarray(0.4), jnp.asarray(1e-6)

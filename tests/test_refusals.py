@@ -68,6 +68,28 @@ CASES = [
     ("zero viscosity of air", lambda d: Params(eta_air=-1.0), ValueError, r"Params.eta_air"),
     ("unknown geometry", lambda d: Params(geometry="cube"), ValueError, r"geometry must be"),
     ("unknown drag law", lambda d: Params(drag="newton"), ValueError, r"drag must be one of"),
+    ("unknown bridge force", lambda d: Params(capillary="kelvin"), ValueError, r"capillary"),
+    ("unknown rupture law", lambda d: Params(rupture="pitois"), ValueError, r"rupture must be"),
+    ("unknown wall radius", lambda d: Params(wall_radius="3R"), ValueError, r"wall_radius"),
+    (
+        "a wall radius for two spheres",
+        lambda d: Params(geometry="sphere-sphere", wall_radius="R"),
+        ValueError,
+        r"convention at a wall",
+    ),
+    (
+        "a bridge beyond Willett's fit",  # Vw = 30 / 8: f4 > 0, no finite pull at contact
+        lambda d: Params(capillary="willett-full", Vt=30.0),
+        ValueError,
+        r"outside Willett's fit at Vw = V / Rb\^3 = 3.75",
+    ),
+    ("unknown DEM preset", lambda d: im.dem_preset("pfc"), ValueError, r"unknown DEM preset"),
+    (
+        "a DEM preset for two spheres",
+        lambda d: im.dem_preset("yade", Params(geometry="sphere-sphere")),
+        ValueError,
+        r"only at a wall",
+    ),
     ("unknown field", lambda d: Params().replace(colour=1), ValueError, r"no field.*colour"),
     # impacts and drops: impossible requests
     ("negative speed", lambda d: im.impact(Params(), -1.0), ValueError, r"v_in = -1.0 m/s"),

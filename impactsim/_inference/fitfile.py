@@ -39,10 +39,10 @@ import tomllib
 
 from .._core.files import DataFileError, read_text
 from .._experiment.returnmap import ReturnMap
-from .._model.params import FIELD_RANGES, Params
+from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
 
 _TOP_KEYS = {"title", "data", "free", "shared", "params", "start", "priors", "sets", "fit"}
-_STATIC_KEYS = {"geometry", "clamp", "drag", "bridge"}
+_STATIC_KEYS = set(STATIC_OPTIONS)
 
 
 @dataclasses.dataclass(frozen=True)

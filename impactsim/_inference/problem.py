@@ -22,14 +22,14 @@ from jaxtyping import Array, Float, Int
 from .._experiment.drop import DropOptions, bounce_from_energy, check_drop_params, check_options
 from .._experiment.returnmap import ReturnMap
 from .._model.machine import may_creep
-from .._model.params import FIELD_RANGES, Params
+from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
 from .._solver.autodiff import batch_jvp
 from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper
 from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
 from .least_squares import LOSSES, _Solution, _solve, residual_noise, robust_residuals
 
 POINT_BUCKET = 16  # data points are padded to a multiple of this (one compilation)
-_STATIC_OPTIONS = ("geometry", "clamp", "drag", "bridge")
+_STATIC_OPTIONS = STATIC_OPTIONS
 
 
 class _Arrays(eqx.Module):

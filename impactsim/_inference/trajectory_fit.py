@@ -30,7 +30,7 @@ from .._experiment.drop import DropOptions, check_drop_params, check_options, dr
 from .._experiment.flight import integrated_path, stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
-from .._model.params import FIELD_RANGES, Params
+from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
 from .._solver.options import SolverOptions, solver_options
 from .coordinates import FIELDS, _as_prior, _natural, _upper
 from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
@@ -163,7 +163,7 @@ class _TrackProblem(AbstractFitProblem):
     @property
     def statics(self) -> dict:
         p = self.params["trajectory"]
-        return {name: getattr(p, name) for name in ("geometry", "clamp", "drag", "bridge")}
+        return {name: getattr(p, name) for name in STATIC_OPTIONS}
 
     def num_points(self) -> int:
         return len(self.track)

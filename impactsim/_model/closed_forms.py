@@ -7,9 +7,11 @@ sections 8 and 12).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import ArrayLike
 
 from .._core.types import Batched
+from . import forces
 from .params import Params
 
 # 1 + 1.05 S + 2.5 S^2 has no real root: its integral is an arctan with these constants.
@@ -17,15 +19,30 @@ _WILLETT_A, _WILLETT_B = 2.5, 1.05
 _WILLETT_ROOT = jnp.sqrt(4 * _WILLETT_A - _WILLETT_B**2)  # sqrt(4ac - b^2), c = 1
 
 
-def capillary_loss(params: Params) -> Batched:
-    """Exact quasi-static capillary loss, the integral of Willett's force from 0 to s_c.
+# Gauss-Legendre quadrature for Willett's full fit, which has no closed integral, in
+# S = S_c t^2: its force is smooth but not analytic at contact (F(S) - F(0) falls off like
+# exp(f4 ln^2 S)), which held 64 nodes in S to 3e-10; in t^2, 32 nodes reach 1e-14 (the tests
+# check it against adaptive quadrature). Weights on [0, 1], the Jacobian 2t included.
+_LEGENDRE_X, _LEGENDRE_W = np.polynomial.legendre.leggauss(32)
+_NODES = (0.5 * (_LEGENDRE_X + 1.0)) ** 2
+_WEIGHTS = 0.5 * _LEGENDRE_W * (_LEGENDRE_X + 1.0)
 
-    With u = Rb sqrt(Vw), S = s / u and q = sqrt(4 * 2.5 - 1.05^2):
+
+def capillary_loss(params: Params) -> Batched:
+    """Exact quasi-static capillary loss, the integral of the bridge force from 0 to s_c.
+
+    Willett's closed form (`capillary="willett"`): with u = Rb sqrt(Vw), S = s / u and
+    q = sqrt(4 * 2.5 - 1.05^2),
     dE_cap = F0 u (2 / q) [arctan((5 S_c + 1.05) / q) - arctan(1.05 / q)],
-    i.e. 0.6705 F0 u [arctan(0.3520 + 1.6763 S_c) - arctan(0.3520)]. Zero when dry.
+    i.e. 0.6705 F0 u [arctan(0.3520 + 1.6763 S_c) - arctan(0.3520)]. His full fit
+    (`"willett-full"`) by 32-point Gauss-Legendre quadrature in sqrt(S). Zero when dry.
     """
     u = params.Rb * jnp.sqrt(params.Vw)
     S_c = params.s_c / jnp.where(u > 0, u, 1.0)
+    if params.capillary == "willett-full":
+        fit = [jnp.expand_dims(f, -1) for f in params.capillary_fit[1:]]
+        inverse = 1.0 / forces.willett_fit_denominator(jnp.expand_dims(S_c, -1) * _NODES, *fit)
+        return params.F0 * u * S_c * jnp.sum(_WEIGHTS * inverse, axis=-1)
     arc = jnp.arctan((2 * _WILLETT_A * S_c + _WILLETT_B) / _WILLETT_ROOT) - jnp.arctan(
         _WILLETT_B / _WILLETT_ROOT
     )
@@ -33,7 +50,8 @@ def capillary_loss(params: Params) -> Batched:
 
 
 def capillary_loss_paper(params: Params) -> Batched:
-    """The paper's printed form 0.67 F0 R sqrt(V) arctan(0.35 + 1.68 S_c) (R -> Rb, V -> Vw).
+    """The paper's printed form 0.67 F0 R sqrt(V) arctan(0.35 + 1.68 S_c) (R -> Rb, V -> Vw),
+    for Willett's closed-form force.
 
     It drops the lower limit's arctan(0.352) ~ 0.34 and rounds the coefficients.
     """

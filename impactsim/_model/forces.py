@@ -61,6 +61,51 @@ def capillary_force(s: ArrayLike, F0: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -
     return -F0 / willett_denominator(s, Rb, Vw)
 
 
+# Willett et al. (2000), appendix eq. A1: ln F* = f1 - f2 exp(f3 ln S+ + f4 ln^2 S+), with
+# F* = F / (2 pi Rb gamma), S+ = (s/2) sqrt(Rb / V) and each f_i a polynomial in x = ln V*
+# whose coefficients are quadratics in theta [rad]: rows are powers of x, columns of theta.
+WILLETT_FIT = (
+    ((-0.44507, 0.050832, -1.1466), (-0.1119, -0.000411, -0.1490),
+     (-0.012101, -0.0036456, -0.01255), (-0.0005, -0.0003505, -0.00029076)),
+    ((1.9222, -0.57473, -1.2918), (-0.0668, -0.1201, -0.22574),
+     (-0.0013375, -0.0068988, -0.01137)),
+    ((1.268, -0.01396, -0.23566), (0.198, 0.092, -0.06418),
+     (0.02232, 0.02238, -0.009853), (0.0008585, 0.001318, -0.00053)),
+    ((-0.010703, 0.073776, -0.34742), (0.03345, 0.04543, -0.09056),
+     (0.0018574, 0.004456, -0.006257)),
+)  # fmt: skip
+
+
+def willett_fit_coefficients(Vw: ArrayLike, theta: ArrayLike, xp=jnp) -> tuple:
+    """Willett's full-fit coefficients (f1, f2, f3, f4) at volume Vw = V / Rb^3 and contact
+    angle theta [rad]; a dry contact (Vw = 0) gets those of Vw = 1, which nothing reads."""
+    x = xp.log(xp.where(Vw > 0, Vw, 1.0))
+    out = []
+    for rows in WILLETT_FIT:
+        total = 0.0
+        for power, (c0, c1, c2) in enumerate(rows):
+            total = total + (c0 + theta * (c1 + theta * c2)) * x**power
+        out.append(total)
+    return tuple(out)
+
+
+def willett_fit_denominator(S: ArrayLike, f2: ArrayLike, f3: ArrayLike, f4: ArrayLike):
+    """F(0) / F(S) of Willett's full fit at S = (s / Rb) / sqrt(Vw) >= 0 (S+ = S / 2):
+    exp(f2 exp(f3 ln S+ + f4 ln^2 S+)), 1 at contact (where f4 < 0: `Params` checks)."""
+    apart = S > 0
+    log_s = jnp.log(jnp.where(apart, 0.5 * S, 1.0))
+    return jnp.where(apart, jnp.exp(f2 * jnp.exp(log_s * (f3 + f4 * log_s))), 1.0)
+
+
+def capillary_force_full(s: ArrayLike, Rb: ArrayLike, gamma: ArrayLike, Vw, theta) -> Batched:
+    """Willett's full numerical fit of the bridge force (appendix eq. A1), at gap max(s, 0):
+    -2 pi Rb gamma exp(f1 - f2 exp(f3 ln S+ + f4 ln^2 S+)); in contact its limit at s = 0+."""
+    f1, f2, f3, f4 = willett_fit_coefficients(Vw, theta)
+    S = jnp.maximum(s, 0.0) / (Rb * jnp.sqrt(Vw))
+    contact = 2.0 * jnp.pi * Rb * gamma * jnp.exp(f1)
+    return -contact / willett_fit_denominator(S, f2, f3, f4)
+
+
 def lubrication_force(
     s: ArrayLike, v: ArrayLike, eta: ArrayLike, Rs: ArrayLike, delta: ArrayLike
 ) -> Batched:

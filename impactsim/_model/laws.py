@@ -34,7 +34,9 @@ class Coefficients(eqx.Module):
     R: Scalar
     eta_air: Scalar
     rho_air: Scalar
+    fit: tuple[Scalar, Scalar, Scalar]  # Willett's full fit (f2, f3, f4); unread otherwise
     drag: str = eqx.field(static=True)
+    capillary: str = eqx.field(static=True, default="willett")
 
     @classmethod
     def from_params(cls, params: Params) -> Coefficients:
@@ -54,7 +56,9 @@ class Coefficients(eqx.Module):
             R=params.R,
             eta_air=params.eta_air_eff,
             rho_air=params.rho_air,
+            fit=_fit_of(params),
             drag=params.drag,
+            capillary=params.capillary,
         )
 
     @classmethod
@@ -76,14 +80,28 @@ class Coefficients(eqx.Module):
             R=params.R,
             eta_air=params.eta_air_eff,
             rho_air=params.rho_air,
+            fit=(zero, zero, zero),
             drag=params.drag,
         )
+
+    def bridge_denominator(self, S):
+        """F0 / F_cap at Willett's S = (s / Rb) / sqrt(Vw) >= 0, for the `capillary` law."""
+        if self.capillary == "willett-full":
+            return forces.willett_fit_denominator(S, *self.fit)
+        return 1.0 + S * (1.05 + 2.5 * S)
 
     def air(self, v):
         return forces.air_drag(v, self.eta_air, self.R, self.rho_air, self.drag)
 
     def lubrication(self, s, v):
         return forces.lubrication_force(s, v, self.eta, self.Rs, self.delta)
+
+
+def _fit_of(params: Params):
+    if params.capillary != "willett-full":
+        zero = jnp.zeros_like(params.R)
+        return (zero, zero, zero)
+    return params.capillary_fit[1:]
 
 
 # A force law maps (s, v, coefficients) to (total force, dissipated power per channel).
@@ -129,7 +147,7 @@ def coast_law(s, v, c: Coefficients):
 
 def withdrawal_law(s, v, c: Coefficients):
     """Bridge stretched over the gap: Willett's capillary force, lubrication, gravity, air."""
-    f_cap = forces.capillary_force(s, c.F0, c.Rb, c.Vw)
+    f_cap = -c.F0 / c.bridge_denominator(jnp.maximum(s, 0.0) / (c.Rb * jnp.sqrt(c.Vw)))
     f_visc, f_air = c.lubrication(s, v), c.air(v)
     power = jnp.stack([0.0 * v, -f_cap * v, -f_visc * v, -f_air * v])
     return f_cap + f_visc + f_air - c.weight, power

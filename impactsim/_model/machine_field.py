@@ -93,7 +93,7 @@ def _field(y, args):
     f_damp = jnp.where(touching, sw.c_damp * jnp.sqrt(root) * -v, 0.0)  # c xi^(1/4) dxi/dt
     gap = jnp.maximum(s, 0.0)
     S = gap * sw.inverse_bridge_length
-    willett = jnp.where(sw.willett, 1.0 + S * (1.05 + 2.5 * S), 1.0)
+    willett = jnp.where(sw.willett, coef.bridge_denominator(S), 1.0)
     film = gap + coef.delta
     cube = y[6] ** 3
     quartic = jnp.where(sw.quartic, (1.0 + cube) ** 2, 1.0)

@@ -12,11 +12,22 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.ranges import FIELD_RANGES, describe_range, in_range
+from . import forces
 from .restitution import alpha_from_eps
 
 GEOMETRIES = ("sphere-plate", "sphere-sphere")
 DRAG_LAWS = ("stokes", "schiller-naumann", "morrison")
 BRIDGE_MODELS = ("static",)
+# Willett et al. (2000): the closed form (their eq. 12) or the full numerical fit (appendix)
+CAPILLARY_LAWS = ("willett", "willett-full")
+# Willett et al. (2000) eq. 15, or Lian, Thornton & Adams (1993)
+RUPTURE_LAWS = ("willett", "lian")
+# Willett's radius at a wall: 2R by the Derjaguin approximation (ours, MercuryDPM's), or R
+# (YADE's); sphere-sphere always uses R (two equal spheres)
+WALL_RADII = ("2R", "R")
+# Every static option of `Params`, in one tuple: a compiled program depends on each, and the
+# command line, the fit files and the fits read them from here
+STATIC_OPTIONS = ("geometry", "clamp", "drag", "bridge", "capillary", "rupture", "wall_radius")
 
 
 def _as_float(x) -> Float[Array, "*shape"]:
@@ -57,6 +68,15 @@ class Params(eqx.Module):
     - `drag`: air drag, `"stokes"` (Re << 1), `"schiller-naumann"` (Re < 800) or
       `"morrison"` (the standard drag curve to Re = 10^6: real balls).
     - `bridge`: `"static"` (quasi-static Willett bridge).
+    - `capillary`: the bridge force, `"willett"` (Willett et al. 2000, eq. 12, the closed
+      form the paper uses) or `"willett-full"` (their numerical fit, appendix eq. A1: a
+      weaker pull at contact for larger bridges, its angle dependence fitted).
+    - `rupture`: the rupture distance, `"willett"` (Willett et al. 2000, eq. 15) or
+      `"lian"` (Lian, Thornton & Adams 1993: (1 + theta/2) V^(1/3)).
+    - `wall_radius`: Willett's sphere radius Rb at a wall (sphere-plate): `"2R"` (the
+      Derjaguin approximation; MercuryDPM's convention) or `"R"` (YADE's: half the force at
+      contact). Two spheres use Rb = R either way. `impactsim.dem_preset` names the
+      combinations the common DEM codes use.
     """
 
     R: Float[Array, "*batch"] = _field(1e-3)
@@ -79,6 +99,9 @@ class Params(eqx.Module):
     clamp: bool = eqx.field(default=True, static=True)
     drag: str = eqx.field(default="stokes", static=True)
     bridge: str = eqx.field(default="static", static=True)
+    capillary: str = eqx.field(default="willett", static=True)
+    rupture: str = eqx.field(default="willett", static=True)
+    wall_radius: str = eqx.field(default="2R", static=True)
 
     def __check_init__(self):
         if not jax.config.jax_enable_x64:
@@ -92,12 +115,21 @@ class Params(eqx.Module):
             ("geometry", GEOMETRIES),
             ("drag", DRAG_LAWS),
             ("bridge", BRIDGE_MODELS),
+            ("capillary", CAPILLARY_LAWS),
+            ("rupture", RUPTURE_LAWS),
+            ("wall_radius", WALL_RADII),
         ):
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"Params.{name} must be one of {allowed}, got {value!r}")
         if not isinstance(self.clamp, bool):
             raise ValueError(f"Params.clamp must be True or False, got {self.clamp!r}")
+        if self.two_spheres and self.wall_radius != "2R":
+            raise ValueError(
+                "Params.wall_radius is the convention at a wall; two equal spheres have "
+                f"Willett's radius R by definition (got wall_radius={self.wall_radius!r} with "
+                "geometry='sphere-sphere')"
+            )
         for name in FIELD_RANGES:
             value = getattr(self, name)
             if not _is_concrete(value):
@@ -111,6 +143,26 @@ class Params(eqx.Module):
                 raise ValueError(
                     f"Params.{name} = {shown} is outside its allowed range {describe_range(name)}"
                 )
+
+        if self.capillary == "willett-full":
+            self._check_willett_fit()
+
+    def _check_willett_fit(self):
+        # the fit approaches a finite pull at contact only where f4 < 0 (ln^2 S+ wins as
+        # S+ -> 0); elsewhere it is used outside the volumes and angles it was fitted to
+        if not (_is_concrete(self.Vt) and _is_concrete(self.theta) and _is_concrete(self.R)):
+            return
+        Vw = np.asarray(self.Vt * (self.R / self.Rb) ** 3, dtype=float)
+        theta = np.broadcast_to(np.asarray(self.theta, dtype=float), Vw.shape)
+        f4 = forces.willett_fit_coefficients(Vw, theta, xp=np)[3]
+        bad = (Vw > 0) & ~(f4 < 0)
+        if np.any(bad):
+            at = np.argwhere(bad)[0] if Vw.ndim else ()
+            raise ValueError(
+                f"capillary='willett-full' is outside Willett's fit at Vw = V / Rb^3 = "
+                f"{float(Vw[tuple(at)]):.3g}, theta = {float(theta[tuple(at)]):.3g} rad (its "
+                "f4 >= 0: no finite pull at contact); use capillary='willett'"
+            )
 
     def replace(self, **changes) -> Params:
         """A copy with some fields changed (validated like a new `Params`)."""
@@ -153,7 +205,10 @@ class Params(eqx.Module):
 
     @property
     def Rb(self) -> Float[Array, "*batch"]:
-        """Willett's sphere radius by the Derjaguin approximation, 2 Rs [m]."""
+        """Willett's sphere radius: 2 Rs by the Derjaguin approximation (R for two spheres,
+        2R at a wall), or R at a wall with `wall_radius="R"` [m]."""
+        if self.wall_radius == "R":
+            return self.R
         return 2.0 * self.Rs
 
     @property
@@ -163,13 +218,25 @@ class Params(eqx.Module):
 
     @property
     def F0(self) -> Float[Array, "*batch"]:
-        """Capillary force at contact, 2 pi Rb gamma cos(theta) [N]."""
-        return 2.0 * jnp.pi * self.Rb * self.gamma * jnp.cos(self.theta)
+        """Capillary force at contact [N]: 2 pi Rb gamma cos(theta) (Willett's closed form),
+        or 2 pi Rb gamma exp(f1) (his full fit's limit at contact, `capillary_fit`)."""
+        scale = 2.0 * jnp.pi * self.Rb * self.gamma
+        if self.capillary == "willett-full":
+            return scale * jnp.exp(self.capillary_fit[0])
+        return scale * jnp.cos(self.theta)
+
+    @property
+    def capillary_fit(self) -> tuple[Float[Array, "*batch"], ...]:
+        """Willett's full-fit coefficients (f1, f2, f3, f4) at this volume and angle."""
+        return forces.willett_fit_coefficients(self.Vw, self.theta)
 
     @property
     def s_c(self) -> Float[Array, "*batch"]:
-        """Rupture distance Rb (1 + theta/2) (Vw^(1/3) + 0.1 Vw^(2/3)) [m]; 0 when dry."""
+        """Rupture distance [m]; 0 when dry. Willett's Rb (1 + theta/2) (Vw^(1/3) +
+        0.1 Vw^(2/3)), or Lian's (1 + theta/2) V^(1/3) = Rb (1 + theta/2) Vw^(1/3)."""
         cbrt = jnp.cbrt(self.Vw)
+        if self.rupture == "lian":
+            return self.Rb * (1.0 + self.theta / 2) * cbrt
         return self.Rb * (1.0 + self.theta / 2) * (cbrt + 0.1 * cbrt**2)
 
     @property

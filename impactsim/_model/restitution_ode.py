@@ -43,7 +43,8 @@ def restitution_of_alpha(
     one, zero = jnp.ones_like(alpha), jnp.zeros_like(alpha)
     unit = Coefficients(
         ms=one, weight=zero, k=one, c_damp=alpha, F0=zero, Rb=one, Vw=one, s_c=zero,
-        eta=zero, Rs=one, delta=one, R=one, eta_air=zero, rho_air=zero, drag="stokes",
+        eta=zero, Rs=one, delta=one, R=one, eta_air=zero, rho_air=zero,
+        fit=(zero, zero, zero), drag="stokes",
     )  # fmt: skip
     phase = CONTACT_CLAMPED if clamp else CONTACT_UNCLAMPED
     end = run_phase(

@@ -12,7 +12,7 @@ import numpy as np
 
 from .._experiment.drop import check_drop_params
 from .._model.impact import CHANNELS
-from .._model.params import FIELD_RANGES, Params, describe_range, in_range
+from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params, describe_range, in_range
 from .._solver.options import SolverOptions, rk_only, solver_options
 
 # what a sweep can compute, with units (attributes of the Dataset's variables)
@@ -205,7 +205,7 @@ def make_spec(
     return SweepSpec(
         mode=mode,
         base=tuple((k, float(v)) for k, v in params.float_fields().items()),
-        options=tuple((k, getattr(params, k)) for k in ("geometry", "clamp", "drag", "bridge")),
+        options=tuple((k, getattr(params, k)) for k in STATIC_OPTIONS),
         names=tuple(values),
         values=tuple(values.values()),
         fixed=tuple(fixed.items()),
