@@ -45,6 +45,8 @@ from ._inference.fit_result import FitResult as FitResult  # noqa: E402
 from ._inference.fitting import fit_return_map as fit_return_map  # noqa: E402
 from ._inference.sensitivity import Sensitivity as Sensitivity  # noqa: E402
 from ._inference.sensitivity import sensitivity as sensitivity  # noqa: E402
+from ._inference.stokes_fit import WetRestitutionFit as WetRestitutionFit  # noqa: E402
+from ._inference.stokes_fit import fit_wet_restitution as fit_wet_restitution  # noqa: E402
 from ._inference.trajectory_fit import fit_trajectory as fit_trajectory  # noqa: E402
 from ._model import closed_forms as closed_forms  # noqa: E402
 from ._model import forces as forces  # noqa: E402
@@ -73,6 +75,8 @@ __all__ = [
     "Prior",
     "fit_return_map",
     "fit_trajectory",
+    "fit_wet_restitution",
+    "WetRestitutionFit",
     "ImpactResult",
     "RESULTS",
     "ReturnMap",

@@ -85,6 +85,36 @@ CASES = [
     ),
     ("unknown DEM preset", lambda d: im.dem_preset("pfc"), ValueError, r"unknown DEM preset"),
     (
+        "Stokes numbers and restitutions of two lengths",
+        lambda d: im.fit_wet_restitution(np.ones(3), np.ones(4)),
+        ValueError,
+        r"1-D of one length",
+    ),
+    (
+        "a negative Stokes number",
+        lambda d: im.fit_wet_restitution([-1.0, 2.0, 3.0], [0.1, 0.2, 0.3]),
+        ValueError,
+        r"St must be finite and positive",
+    ),
+    (
+        "a NaN restitution",
+        lambda d: im.fit_wet_restitution([10.0, 20.0, 30.0], [0.1, np.nan, 0.3]),
+        ValueError,
+        r"eps_wet must be finite",
+    ),
+    (
+        "two rebounds for two free values",
+        lambda d: im.fit_wet_restitution([1.0, 20.0, 30.0], [0.0, 0.2, 0.3]),
+        ValueError,
+        r"2 rebound\(s\).*more than 2",
+    ),
+    (
+        "a dry restitution above one",
+        lambda d: im.fit_wet_restitution([10.0, 20.0, 30.0], [0.1, 0.2, 0.3], e_dry=1.2),
+        ValueError,
+        r"e_dry must lie in",
+    ),
+    (
         "a DEM preset for two spheres",
         lambda d: im.dem_preset("yade", Params(geometry="sphere-sphere")),
         ValueError,

@@ -90,6 +90,24 @@ def viscous_loss(params: Params, v_start: ArrayLike) -> Batched:
     return 0.5 * params.ms * (v_start**2 - v_end**2)
 
 
+def stokes_number(params: Params, v: ArrayLike) -> Batched:
+    """The Stokes number of an impact at speed v, St = ms v / (6 pi eta Rs^2) = v / v0
+    (on a plate m v / (6 pi eta R^2) = rho v D / (9 eta), as Gondret et al. 2002 define it)."""
+    return v / params.v0_visc
+
+
+def critical_stokes(params: Params) -> Batched:
+    """St_c of the wet restitution eps_wet = eps (1 - St_c / St) under lubrication alone.
+
+    With no gravity, air or capillary force the approach through the film loses
+    v0 ln(1 + h_film / delta) of speed, the contact keeps eps of the rest, and the viscous
+    withdrawal to rupture loses v0 ln(1 + s_c / delta) (`viscous_withdrawal_speed`), so
+    v_out = eps (v_in - v0 L_film) - v0 L_bridge exactly: the literature's form, with
+    St_c = ln(1 + h_film / delta) + ln(1 + s_c / delta) / eps. Below St_c: no rebound.
+    """
+    return jnp.log1p(params.h_film / params.delta) + viscous_log(params) / params.eps
+
+
 def viscous_loss_paper(params: Params, v: ArrayLike) -> Batched:
     """The paper's high-speed estimate (3 pi / 2) R^2 eta v ln(s_c / delta)."""
     return 1.5 * jnp.pi * params.R**2 * params.eta * v * jnp.log(params.s_c / params.delta)
