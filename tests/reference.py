@@ -280,3 +280,102 @@ def impact_reference(
         stuck=stuck,
         nfev=tally["nfev"],
     )
+
+
+def dynamic_impact_reference(params: Params, v_in: float, rtol: float = 1e-11, atol=1e-11):
+    """One impact with the dynamic bridge by scipy, written apart from the package's: the
+    bridge volume is a state of the ODE, dV/dt = (Vt - V) / tau_b while s < h_b (the
+    package uses its closed form in the time within reach), every phase one `solve_ivp`
+    over (s, v, V / Vt, losses) from s = max(h_film, h_b), lubrication where s < h_film.
+    Sphere-plate, clamped contact; returns a dict like `ImpactResult`."""
+    from scipy.integrate import solve_ivp
+
+    assert params.geometry == "sphere-plate" and params.clamp and params.rupture == "willett"
+    c = _constants(params, None)
+    f = {name: float(value) for name, value in params.float_fields().items()}
+    R, Vt, theta = f["R"], f["Vt"], f["theta"]
+    h_b = R * math.sqrt(Vt / math.pi)
+    tau = f["tau_b"] if f["tau_b"] > 0 else math.sqrt(f["rho_liq"] * h_b**3 / f["gamma"])
+    Rb, h_film = c["Rb"], c["h_film"]
+    floor = V_FLOOR * v_in
+
+    def bridge_at(fraction):  # Willett's decay length and rupture gap at V = fraction Vt
+        Vw = fraction * Vt * R**3 / Rb**3
+        cbrt = Vw ** (1 / 3)
+        return Rb * math.sqrt(Vw), Rb * (1 + theta / 2) * (cbrt + 0.1 * cbrt**2)
+
+    def rhs(t, y, phase):
+        s, v, fraction = y[0], y[1], max(y[2], 1e-30)
+        local = dict(c)
+        local["u"] = bridge_at(fraction)[0]
+        if phase == "approach" and not s < h_film:
+            local["visc"] = 0.0  # above the film: gravity and air only
+        force, power = _forces(phase, local, s, v)
+        grow = (1.0 - y[2]) / tau if s < h_b else 0.0
+        return [v, force / c["ms"], grow, *power]
+
+    state = {"y": [max(h_film, h_b), -v_in, 0.0, 0, 0, 0, 0], "t": 0.0, "t_contact": 0.0}
+
+    def run(phase, events, in_contact=False, scale=1.0):
+        wrapped = []
+        for fn, up in events:
+
+            def ev(t, y, *phase, fn=fn):
+                return fn(y)
+
+            ev.terminal, ev.direction = True, (1 if up else -1)
+            wrapped.append(ev)
+        sol = solve_ivp(
+            rhs, (0.0, 1e3), state["y"], args=(phase,), method="DOP853", rtol=rtol,
+            atol=[atol * scale, atol * v_in, atol, *[atol * c["ms"] * v_in**2] * 4],
+            events=wrapped, max_step=1e-2,
+        )  # fmt: skip
+        fired = [len(te) > 0 for te in sol.t_events]
+        i = fired.index(True)
+        state["y"] = list(sol.y_events[i][0])
+        state["t"] += sol.t_events[i][0]
+        state["t_contact"] += sol.t_events[i][0] if in_contact else 0.0
+        return i
+
+    stuck = False
+    if state["y"][0] > 0:
+        stuck = run("approach", [(lambda y: y[0], False), (lambda y: -y[1] - floor, False)],
+                    scale=state["y"][0]) >= 1  # fmt: skip
+    stored = 0.0
+    if not stuck:
+        X = (c["ms"] * v_in**2 / c["k"]) ** 0.4
+
+        def release(y):
+            return c["k"] * (-y[0]) * abs(y[0]) ** 0.25 - c["c_damp"] * y[1]
+
+        stuck = run("contact", [(release, False), (lambda y: y[1], False)], True, X) >= 1
+        xi = max(-state["y"][0], 0.0)
+        stored = 0.4 * c["k"] * xi**2.5
+        if not stuck:
+            state["y"][3] += stored
+            if xi > 0:
+                ends = [(lambda y: y[0], True), (lambda y: y[1], False)]
+                stuck = run("coast", ends, True, X) >= 1
+    if not stuck and Vt > 0:
+        ends = [
+            (lambda y: y[0] - bridge_at(max(y[2], 1e-30))[1], True),
+            (lambda y: y[1] - floor, False),
+        ]
+        stuck = run("withdrawal", ends, scale=c["s_c"]) >= 1
+    s, v = state["y"][0], state["y"][1]
+    losses = state["y"][3:7]
+    E_in = 0.5 * c["ms"] * v_in**2 + c["weight"] * max(h_film, h_b)
+    return dict(
+        v_out=0.0 if stuck else v,
+        E_in=E_in,
+        E_out=0.5 * c["ms"] * v**2 + c["weight"] * s + (stored if stuck else 0.0),
+        loss_dry=losses[0],
+        loss_cap=losses[1],
+        loss_visc=losses[2],
+        loss_air=losses[3],
+        t_contact=state["t_contact"],
+        t_end=state["t"],
+        s_end=s,
+        fraction=state["y"][2],
+        stuck=stuck,
+    )

@@ -11,5 +11,6 @@ test_benchmark_runs = benchmark_test(
         ("bench_impact.py", "--n 32 --n-scipy 2 --rounds 1 --devices 1", "solver overhead"),
         ("bench_field.py", "--n 64 --rounds 1", "ratio: median"),
         ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
+        ("bench_dynamic_bridge.py", "--n 8 --rounds 1", "dynamic / static"),
     ]
 )

@@ -26,6 +26,8 @@ BAD_VALUES = {
     "h_film": [-1e-6],
     "eta_air": [-1e-5],
     "rho_air": [-1.0],
+    "tau_b": [-1e-4],
+    "rho_liq": [0.0, -1000.0],
 }
 
 

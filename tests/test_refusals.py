@@ -85,6 +85,32 @@ CASES = [
     ),
     ("unknown DEM preset", lambda d: im.dem_preset("pfc"), ValueError, r"unknown DEM preset"),
     (
+        "a dynamic bridge with Willett's full fit",
+        lambda d: Params(bridge="dynamic", capillary="willett-full"),
+        ValueError,
+        r"dynamic' takes Willett's closed-form force",
+    ),
+    (
+        "a dynamic bridge without surface tension or a time",
+        lambda d: Params(bridge="dynamic", gamma=0.0),
+        ValueError,
+        r"no capillary-wave time.*tau_b > 0",
+    ),
+    ("a negative bridge time", lambda d: Params(tau_b=-1e-4), ValueError, r"Params.tau_b"),
+    ("a liquid without density", lambda d: Params(rho_liq=0.0), ValueError, r"Params.rho_liq"),
+    (
+        "a drop released within the dynamic bridge's reach",
+        lambda d: im.drop(Params(bridge="dynamic", Vt=2.0), 7e-4, 2),
+        ValueError,
+        r"max\(h_film, h_b\)",
+    ),
+    (
+        "a trajectory of the dynamic bridge",
+        lambda d: im.trajectory(Params(bridge="dynamic"), 0.02, 2),
+        ValueError,
+        r"not sampled yet",
+    ),
+    (
         "Stokes numbers and restitutions of two lengths",
         lambda d: im.fit_wet_restitution(np.ones(3), np.ones(4)),
         ValueError,

@@ -26,6 +26,8 @@ FIELD_RANGES: dict[str, tuple[float | None, bool, float | None, bool, str]] = {
     "h_film": (0.0, True, None, False, "m"),
     "eta_air": (0.0, True, None, False, "Pa s"),
     "rho_air": (0.0, True, None, False, "kg/m^3"),
+    "tau_b": (0.0, True, None, False, "s"),  # 0: the capillary-wave time
+    "rho_liq": (0.0, False, None, False, "kg/m^3"),
 }
 
 

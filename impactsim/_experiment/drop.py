@@ -112,7 +112,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
     which the impact would reject).
     """
     m, g = params.m, params.g
-    height = apex - params.h_film
+    height = apex - params.s_start
     falls = alive & (height > 0)
     budget = dict(max_steps=opts.solver.max_steps, rtol=opts.solver.rtol, atol=opts.solver.atol)
     flight = dict(method=opts.flight, **budget)
@@ -168,15 +168,18 @@ def _check_height(params: Params, H0, name="H0"):
         return
     arr = np.asarray(H0, dtype=float)
     shown = _shown(arr)
-    h_film = params.h_film
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} = {shown} m must be finite")
-    if isinstance(h_film, jax.core.Tracer):
+    if any(isinstance(x, jax.core.Tracer) for x in (params.h_film, params.Vt, params.R)):
         return
-    if np.any(arr <= np.asarray(h_film)):
-        raise ValueError(
-            f"{name} = {shown} m must be above the film (h_film = {float(np.max(h_film))!r} m)"
+    start = np.asarray(params.s_start)
+    if np.any(arr <= start):
+        where = (
+            f"h_film = {float(np.max(params.h_film))!r} m"
+            if params.bridge == "static"
+            else f"max(h_film, h_b) = {float(np.max(start)):.4g} m"
         )
+        raise ValueError(f"{name} = {shown} m must be above the film ({where})")
 
 
 def _check_release(params: Params, H0):
@@ -220,10 +223,10 @@ def prepare_drop(params, H0, bounces, solver, flight, segments=False):
 def drop_program(
     params: Params, H0, bounces: int, opts: DropOptions
 ) -> DropResult | tuple[DropResult, dict]:
-    bad_height = ~(jnp.isfinite(H0) & (H0 > params.h_film))
+    bad_height = ~(jnp.isfinite(H0) & (H0 > params.s_start))
     inputs = fail_where(bad_height, RESULTS.below_film, range_result(params))
     runs = inputs == RESULTS.successful  # bad inputs: every bounce is skipped
-    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(runs, H0 - params.h_film, 1.0))
+    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(runs, H0 - params.s_start, 1.0))
 
     def step(carry, _):
         apex, alive, t = carry
@@ -330,8 +333,8 @@ def bounce_from_energy(params: Params, E_n, opts: DropOptions):
     The return map's model, shared by `return_map` and the fits.
     """
     apex = E_n / (params.m * params.g)
-    falls = apex > params.h_film
-    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.h_film, 1.0))
+    falls = apex > params.s_start
+    v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.s_start, 1.0))
     inputs = fail_where(~(falls & jnp.isfinite(apex)), RESULTS.below_film, range_result(params))
     alive = inputs == RESULTS.successful
     out = _bounce(params, jnp.where(alive, apex, 1.0), alive, v_spare, opts)

@@ -174,6 +174,11 @@ def trajectory(
         raise ValueError(f"fps = {fps!r} must be finite and > 0")
     if not np.isfinite(t0):
         raise ValueError(f"t0 = {t0!r} must be finite")
+    if getattr(params, "bridge", "static") == "dynamic":
+        raise ValueError(
+            "trajectory samples the static bridge's phases; bridge='dynamic' is not sampled "
+            "yet (its drop, return map and fits are: impactsim.drop, return_map)"
+        )
     request = prepare_drop(params, H0, bounces, solver_options(solver), flight, segments=True)
     params, H0, bounces, opts = request
 

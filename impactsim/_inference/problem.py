@@ -283,10 +283,13 @@ def _build_problem(data, params, free, shared, priors, solver, tol, fit_steps) -
         if any(np.ndim(v) for v in p.float_fields().values()):
             raise ValueError(f"params for {s!r} must be scalar (no batched fields)")
         mg = float(p.m * p.g)
-        low = np.asarray(data[s].E_n) <= mg * float(p.h_film)
+        low = np.asarray(data[s].E_n) <= mg * float(p.s_start)
         if low.any():
             i = int(np.flatnonzero(low)[0])
-            raise ValueError(f"data set {s!r}: E_n[{i}] lies at or below the film (m g h_film)")
+            raise ValueError(
+                f"data set {s!r}: E_n[{i}] lies at or below where impacts start "
+                "(m g h_film, or m g h_b with the dynamic bridge)"
+            )
     free = (free,) if isinstance(free, str) else tuple(free)
     if not free:
         raise ValueError("nothing to fit: free is empty")

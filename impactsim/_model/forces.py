@@ -106,6 +106,15 @@ def capillary_force_full(s: ArrayLike, Rb: ArrayLike, gamma: ArrayLike, Vw, thet
     return -contact / willett_fit_denominator(S, f2, f3, f4)
 
 
+def rupture_distance(Rb: ArrayLike, Vw: ArrayLike, theta: ArrayLike, law: str = "willett"):
+    """The bridge's rupture gap: Willett et al.'s (2000) Rb (1 + theta/2) (Vw^(1/3) +
+    0.1 Vw^(2/3)), or Lian et al.'s (1993) (1 + theta/2) V^(1/3) = Rb (1 + theta/2) Vw^(1/3)."""
+    cbrt = jnp.cbrt(Vw)
+    if law == "lian":
+        return Rb * (1.0 + theta / 2) * cbrt
+    return Rb * (1.0 + theta / 2) * (cbrt + 0.1 * cbrt**2)
+
+
 def lubrication_force(
     s: ArrayLike, v: ArrayLike, eta: ArrayLike, Rs: ArrayLike, delta: ArrayLike
 ) -> Batched:

@@ -33,6 +33,7 @@ from .._solver.event_integrators import DiffraxDopri8, FusedDopri8
 from .._solver.options import SolverOptions, rk_only, solver_options
 from . import forces
 from .conditions import REST_FLOOR
+from .dynamic_bridge import dynamic_impact
 from .laws import Coefficients
 from .machine import ledger, may_creep, run_machine
 from .params import Params
@@ -132,7 +133,9 @@ def _impact_floats(
     v_in = jnp.asarray(v_in, jnp.float64)
     inputs = _input_result(params, v_in)
     masked = jnp.asarray(masked, bool) | (inputs != RESULTS.successful)  # bad inputs: run nothing
-    if solver.backend == "rk":
+    if params.bridge == "dynamic":
+        out, seg, result = dynamic_impact(params, v_in, masked, inputs, solver, V_FLOOR)
+    elif solver.backend == "rk":
         options = dict(
             rtol=solver.rtol,
             atol=solver.atol,

@@ -129,8 +129,8 @@ def ledger(
 ) -> dict:
     """The impact's outputs as float scalars, its energy in and out booked against the
     losses per channel (the keys of `impact._impact_floats`, less `result`)."""
-    film = jnp.where(params.h_film > 0, params.h_film, 0.0)  # the fall through the film
-    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * film
+    # the impact starts at h_film (or the dynamic bridge's reach): the weight's work from there
+    E_in = 0.5 * coef.ms * v_in**2 + coef.weight * params.s_start
     return dict(
         v_out=jnp.where(stuck, 0.0, v_end),
         E_in=E_in,

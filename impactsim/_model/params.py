@@ -17,7 +17,7 @@ from .restitution import alpha_from_eps
 
 GEOMETRIES = ("sphere-plate", "sphere-sphere")
 DRAG_LAWS = ("stokes", "schiller-naumann", "morrison")
-BRIDGE_MODELS = ("static",)
+BRIDGE_MODELS = ("static", "dynamic")
 # Willett et al. (2000): the closed form (their eq. 12) or the full numerical fit (appendix)
 CAPILLARY_LAWS = ("willett", "willett-full")
 # Willett et al. (2000) eq. 15, or Lian, Thornton & Adams (1993)
@@ -67,7 +67,12 @@ class Params(eqx.Module):
     - `clamp`: clamp the contact force at >= 0 (a contact can push, never pull).
     - `drag`: air drag, `"stokes"` (Re << 1), `"schiller-naumann"` (Re < 800) or
       `"morrison"` (the standard drag curve to Re = 10^6: real balls).
-    - `bridge`: `"static"` (quasi-static Willett bridge).
+    - `tau_b`: the bridge's formation time [s] (`bridge="dynamic"`); 0: the capillary-wave
+      time sqrt(rho_liq h_b^3 / gamma) (`Params.bridge_time`).
+    - `rho_liq`: liquid density [kg/m^3] (the capillary-wave time).
+    - `bridge`: `"static"` (quasi-static Willett bridge: full volume Vt from first touch) or
+      `"dynamic"` (the volume gathers towards Vt with time constant `bridge_time` while the
+      surfaces are within the bridge's reach `h_b`; docs/model.md, section 4).
     - `capillary`: the bridge force, `"willett"` (Willett et al. 2000, eq. 12, the closed
       form the paper uses) or `"willett-full"` (their numerical fit, appendix eq. A1: a
       weaker pull at contact for larger bridges, its angle dependence fitted).
@@ -92,6 +97,8 @@ class Params(eqx.Module):
     h_film: Float[Array, "*batch"] = _field(0.0)
     eta_air: Float[Array, "*batch"] = _field(1.8e-5)
     rho_air: Float[Array, "*batch"] = _field(1.2)
+    tau_b: Float[Array, "*batch"] = _field(0.0)
+    rho_liq: Float[Array, "*batch"] = _field(1000.0)
     # the options as str, checked against GEOMETRIES, DRAG_LAWS and BRIDGE_MODELS below: a
     # Literal would let a runtime type checker raise a bare type error before the ValueError
     # that names the choices
@@ -146,6 +153,18 @@ class Params(eqx.Module):
 
         if self.capillary == "willett-full":
             self._check_willett_fit()
+        if self.bridge == "dynamic" and _is_concrete(self.gamma) and _is_concrete(self.tau_b):
+            no_wave = (np.asarray(self.gamma) <= 0) & (np.asarray(self.tau_b) <= 0)
+            if np.any(no_wave):
+                raise ValueError(
+                    "bridge='dynamic' with gamma = 0 has no capillary-wave time to gather "
+                    "its bridge: give tau_b > 0"
+                )
+        if self.bridge == "dynamic" and self.capillary != "willett":
+            raise ValueError(
+                "bridge='dynamic' takes Willett's closed-form force (capillary='willett'), "
+                f"whose pull in contact does not depend on the volume; got {self.capillary!r}"
+            )
 
     def _check_willett_fit(self):
         # the fit approaches a finite pull at contact only where f4 < 0 (ln^2 S+ wins as
@@ -232,12 +251,33 @@ class Params(eqx.Module):
 
     @property
     def s_c(self) -> Float[Array, "*batch"]:
-        """Rupture distance [m]; 0 when dry. Willett's Rb (1 + theta/2) (Vw^(1/3) +
-        0.1 Vw^(2/3)), or Lian's (1 + theta/2) V^(1/3) = Rb (1 + theta/2) Vw^(1/3)."""
-        cbrt = jnp.cbrt(self.Vw)
-        if self.rupture == "lian":
-            return self.Rb * (1.0 + self.theta / 2) * cbrt
-        return self.Rb * (1.0 + self.theta / 2) * (cbrt + 0.1 * cbrt**2)
+        """Rupture distance [m] of the full bridge (volume Vt); 0 when dry. Willett's
+        Rb (1 + theta/2) (Vw^(1/3) + 0.1 Vw^(2/3)), or Lian's (1 + theta/2) V^(1/3)."""
+        return forces.rupture_distance(self.Rb, self.Vw, self.theta, self.rupture)
+
+    @property
+    def h_b(self) -> Float[Array, "*batch"]:
+        """The bridge's reach [m]: the rim gap of a bridge of volume Vt, R sqrt(Vt / pi) on
+        a plate, R sqrt(2 Vt / pi) between two spheres (twice the paper's half-gap
+        R sqrt(Vt / 2 pi)). Within it the dynamic bridge gathers liquid."""
+        factor = 2.0 if self.two_spheres else 1.0
+        return self.R * jnp.sqrt(factor * self.Vt / jnp.pi)
+
+    @property
+    def bridge_time(self) -> Float[Array, "*batch"]:
+        """The dynamic bridge's time constant [s]: `tau_b`, or where it is 0 the
+        capillary-wave time sqrt(rho_liq h_b^3 / gamma) (5.6e-4 s for the defaults)."""
+        gamma = jnp.where(self.gamma > 0, self.gamma, 1.0)
+        wave = jnp.where(self.gamma > 0, jnp.sqrt(self.rho_liq * self.h_b**3 / gamma), jnp.inf)
+        return jnp.where(self.tau_b > 0, self.tau_b, wave)
+
+    @property
+    def s_start(self) -> Float[Array, "*batch"]:
+        """Where an impact starts [m]: where liquid is first felt, h_film (0 without a film),
+        or with the dynamic bridge max(h_film, h_b) (the liquid gathers from h_b on)."""
+        if self.bridge == "dynamic":
+            return jnp.maximum(self.h_film, jnp.where(self.Vt > 0, self.h_b, 0.0))
+        return self.h_film
 
     @property
     def k(self) -> Float[Array, "*batch"]:
