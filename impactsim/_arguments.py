@@ -28,11 +28,11 @@ def parse_sets(items: list[str]) -> dict:
                 changes[name] = float(value)
             except ValueError:
                 raise SystemExit(f"--set {name}: {value!r} is not a number") from None
-        elif name == "clamp":
+        elif name in ("clamp", "buoyancy"):
             word = value.strip().lower()
             if word not in TRUE_WORDS + FALSE_WORDS:
                 words = ", ".join(TRUE_WORDS + FALSE_WORDS)
-                raise SystemExit(f"--set clamp: {value!r} is not a yes or no ({words})")
+                raise SystemExit(f"--set {name}: {value!r} is not a yes or no ({words})")
             changes[name] = word in TRUE_WORDS
         elif name in STATIC_FIELDS:
             changes[name] = value.strip()

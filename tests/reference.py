@@ -54,7 +54,10 @@ def _constants(params: Params, alpha: float | None) -> dict[str, float]:
     two = params.geometry == "sphere-sphere"
     R = f["R"]
     m = 4.0 / 3.0 * math.pi * R**3 * f["rho"]
-    Rs, ms = (R / 2, m / 2) if two else (R, m)
+    # in a liquid (buoyancy): the displaced fluid's mass, half of it carried along
+    m_f = 4.0 / 3.0 * math.pi * R**3 * f["rho_air"] if params.buoyancy else 0.0
+    inertia = m + 0.5 * m_f
+    Rs, ms = (R / 2, inertia / 2) if two else (R, inertia)
     Rb = R if params.wall_radius == "R" else 2 * Rs  # YADE takes R at a wall
     V = f["Vt"] * R**3
     Vw = V / Rb**3
@@ -72,7 +75,7 @@ def _constants(params: Params, alpha: float | None) -> dict[str, float]:
         F0 = 2 * math.pi * Rb * f["gamma"] * math.cos(f["theta"]) if bridge else 0.0
     return dict(
         ms=ms,
-        weight=0.0 if two else m * f["g"],
+        weight=0.0 if two else (m - m_f) * f["g"],
         k=k,
         c_damp=(float(params.alpha) if alpha is None else alpha) * math.sqrt(ms * k),
         F0=F0,

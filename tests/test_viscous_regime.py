@@ -89,3 +89,43 @@ def test_fit_errors_cover_the_truth_on_synthetic_data():
     for key, n in hits.items():
         assert 0.61 < n / 400 < 0.75, (key, n / 400)
     assert abs(np.mean(offsets)) < 3 * np.std(offsets) / np.sqrt(400)
+
+
+def test_in_a_liquid_the_added_mass_enters_the_stokes_number():
+    """A glass sphere immersed in a liquid of 1000 kg/m^3 (buoyancy=True, no gravity, no
+    drag, a tensionless bridge): the form holds exactly with St = (m + m_f/2) v /
+    (6 pi eta R^2), the inertia carrying half the displaced fluid (Maxey & Riley 1983), the
+    Stokes number of immersed collisions; without the added mass it would be 20 % off."""
+    base = im.Params(h_film=50e-6, Vt=0.05, g=0.0, gamma=0.0, eta_air=0.0, rho_air=1000.0)
+    immersed = base.replace(buoyancy=True)
+    R, v = float(base.R), V_IN
+    m = 4 / 3 * np.pi * R**3 * 2500.0
+    inertia = m + 0.5 * 4 / 3 * np.pi * R**3 * 1000.0
+    eta = np.array([2e-4, 1e-3, 5e-3])
+    St = inertia * v / (6 * np.pi * eta * R**2)
+    p = immersed.replace(eta=eta)
+    out = jax.vmap(im.impact, in_axes=(p.vmap_axes(), None))(p, v)
+    St_c = float(cf.critical_stokes(immersed))
+    np.testing.assert_allclose(np.asarray(out.v_out) / v, 0.82 * (1 - St_c / St), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(cf.stokes_number(p, v)), St, rtol=1e-13)
+    assert float(immersed.ms) / float(base.ms) == pytest.approx(inertia / m, rel=1e-14)
+
+
+@pytest.mark.parametrize("v_in", [0.05, 0.3])
+def test_a_sphere_falling_in_a_liquid_matches_the_reference(v_in):
+    """Gravity, buoyancy, added mass and the liquid's Stokes drag (eta_air, rho_air: the
+    surrounding liquid's), through a film of the same liquid, fully immersed (no bridge):
+    against the scipy model, the energy in counted with the buoyant weight."""
+    p = im.Params(Vt=0.0, h_film=100e-6, eta=1e-3, eta_air=1e-3, rho_air=1000.0, buoyancy=True)
+    hit = im.impact(p, v_in)
+    from reference import impact_reference
+
+    ref = impact_reference(p, v_in)
+    assert bool(hit.stuck) == ref["stuck"]
+    for key in ("v_out", "E_in", "loss_dry", "loss_visc", "loss_air", "t_end"):
+        assert float(getattr(hit, key)) == pytest.approx(ref[key], rel=1e-6, abs=1e-15), key
+    R, m = 1e-3, 4 / 3 * np.pi * 1e-9 * 2500.0
+    m_f = 4 / 3 * np.pi * R**3 * 1000.0
+    E_in = 0.5 * (m + m_f / 2) * v_in**2 + (m - m_f) * 9.81 * 100e-6
+    assert float(hit.E_in) == pytest.approx(E_in, rel=1e-13)
+    assert abs(float(hit.ledger_residual)) < 1e-9

@@ -27,6 +27,8 @@ def _check_params(params: Params, who: str) -> tuple[float, float, float, float]
             f"{who}: needs geometry='sphere-plate' (a grain bouncing on a plate under gravity), "
             f"got {params.geometry!r}"
         )
+    if params.buoyancy:
+        raise ValueError(f"{who}: flights with buoyancy=True are not modelled yet")
     for name in ("R", "rho", "g", "eta_air", "rho_air", "Vt", "theta"):
         _scalar(params, name)
     g = float(params.g)

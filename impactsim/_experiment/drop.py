@@ -153,6 +153,11 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
 def check_drop_params(params: Params):
     if params.geometry != "sphere-plate":
         raise ValueError("a drop needs geometry='sphere-plate' (two grains do not bounce apart)")
+    if params.buoyancy:
+        raise ValueError(
+            "a drop with buoyancy=True is not modelled yet: its flights would need the "
+            "buoyant weight and the added mass too (impact takes it)"
+        )
     g = params.g
     if not isinstance(g, jax.core.Tracer) and np.any(np.asarray(g) <= 0):
         raise ValueError(f"a drop needs gravity: Params.g = {np.asarray(g)!r} must be > 0")

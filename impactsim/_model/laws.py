@@ -43,7 +43,7 @@ class Coefficients(eqx.Module):
         bridge = params.Vt > 0
         return cls(
             ms=params.ms,
-            weight=params.m * params.g_eff,
+            weight=params.weight,
             k=params.k,
             c_damp=params.alpha * jnp.sqrt(params.ms * params.k),
             F0=jnp.where(bridge, params.F0, 0.0),
@@ -67,7 +67,7 @@ class Coefficients(eqx.Module):
         zero = jnp.zeros_like(params.R)
         return cls(
             ms=params.ms,
-            weight=params.m * params.g_eff,
+            weight=params.weight,
             k=zero,
             c_damp=zero,
             F0=zero,

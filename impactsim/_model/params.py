@@ -27,7 +27,9 @@ RUPTURE_LAWS = ("willett", "lian")
 WALL_RADII = ("2R", "R")
 # Every static option of `Params`, in one tuple: a compiled program depends on each, and the
 # command line, the fit files and the fits read them from here
-STATIC_OPTIONS = ("geometry", "clamp", "drag", "bridge", "capillary", "rupture", "wall_radius")
+STATIC_OPTIONS = (
+    "geometry", "clamp", "drag", "bridge", "capillary", "rupture", "wall_radius", "buoyancy",
+)  # fmt: skip
 
 
 def _as_float(x) -> Float[Array, "*shape"]:
@@ -82,6 +84,11 @@ class Params(eqx.Module):
       Derjaguin approximation; MercuryDPM's convention) or `"R"` (YADE's: half the force at
       contact). Two spheres use Rb = R either way. `impactsim.dem_preset` names the
       combinations the common DEM codes use.
+    - `buoyancy`: the surrounding fluid's buoyancy and added mass (Maxey & Riley 1983), for
+      a sphere in a liquid: the fluid's density is `rho_air` (and its viscosity `eta_air`);
+      the weight becomes (m - m_f) g and the inertia m + m_f / 2, m_f = 4/3 pi R^3 rho_air.
+      Impacts only (a drop's flights do not take it yet). Off by default: in air both are
+      ~5e-4 of the weight and the mass.
     """
 
     R: Float[Array, "*batch"] = _field(1e-3)
@@ -109,6 +116,7 @@ class Params(eqx.Module):
     capillary: str = eqx.field(default="willett", static=True)
     rupture: str = eqx.field(default="willett", static=True)
     wall_radius: str = eqx.field(default="2R", static=True)
+    buoyancy: bool = eqx.field(default=False, static=True)
 
     def __check_init__(self):
         if not jax.config.jax_enable_x64:
@@ -129,8 +137,10 @@ class Params(eqx.Module):
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"Params.{name} must be one of {allowed}, got {value!r}")
-        if not isinstance(self.clamp, bool):
-            raise ValueError(f"Params.clamp must be True or False, got {self.clamp!r}")
+        for name in ("clamp", "buoyancy"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(f"Params.{name} must be True or False, got {value!r}")
         if self.two_spheres and self.wall_radius != "2R":
             raise ValueError(
                 "Params.wall_radius is the convention at a wall; two equal spheres have "
@@ -218,9 +228,23 @@ class Params(eqx.Module):
         return self.R / 2 if self.two_spheres else self.R
 
     @property
+    def m_fluid(self) -> Float[Array, "*batch"]:
+        """Mass of the fluid the sphere displaces, 4/3 pi R^3 rho_air [kg]."""
+        return 4.0 / 3.0 * jnp.pi * self.R**3 * self.rho_air
+
+    @property
     def ms(self) -> Float[Array, "*batch"]:
-        """Reduced mass: m on a plate, m/2 for two equal spheres [kg]."""
-        return self.m / 2 if self.two_spheres else self.m
+        """Reduced inertia: m on a plate, m/2 for two equal spheres [kg]; with `buoyancy`
+        each sphere's mass carries the added mass m_fluid / 2."""
+        inertia = self.m + 0.5 * self.m_fluid if self.buoyancy else self.m
+        return inertia / 2 if self.two_spheres else inertia
+
+    @property
+    def weight(self) -> Float[Array, "*batch"]:
+        """The force of gravity on the gap [N]: m g on a plate, (m - m_fluid) g with
+        `buoyancy`, 0 for two spheres."""
+        mass = self.m - self.m_fluid if self.buoyancy else self.m
+        return mass * self.g_eff
 
     @property
     def Rb(self) -> Float[Array, "*batch"]:
