@@ -64,6 +64,8 @@ CASES = [
     ("eps NaN", lambda d: Params(eps=float("nan")), ValueError, r"Params.eps = nan"),
     ("negative radius", lambda d: Params(R=-1e-3), ValueError, r"Params.R = -0.001 m"),
     ("infinite radius", lambda d: Params(R=np.inf), ValueError, r"Params.R = inf m"),
+    ("text for a radius", lambda d: Params(R="big"), ValueError, r"Params.R must be a number"),
+    ("text in a batch", lambda d: Params(eta=[1e-3, "x"]), ValueError, r"Params.eta must be"),
     ("negative bridge", lambda d: Params(Vt=-0.1), ValueError, r"Params.Vt"),
     ("zero viscosity of air", lambda d: Params(eta_air=-1.0), ValueError, r"Params.eta_air"),
     ("unknown geometry", lambda d: Params(geometry="cube"), ValueError, r"geometry must be"),

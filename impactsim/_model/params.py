@@ -32,12 +32,17 @@ STATIC_OPTIONS = (
 )  # fmt: skip
 
 
-def _as_float(x) -> Float[Array, "*shape"]:
-    return jnp.asarray(x, dtype=jnp.float64)
+def _as_float(x, name: str = "field") -> Float[Array, "*shape"]:
+    try:
+        return jnp.asarray(x, dtype=jnp.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"Params.{name} must be a number or an array of numbers, got {x!r}"
+        ) from None
 
 
-def _field(default: float):
-    return eqx.field(default=default, converter=_as_float)
+def _field(default: float, name: str):
+    return eqx.field(default=default, converter=lambda x: _as_float(x, name))
 
 
 def _is_concrete(x) -> bool:
@@ -91,21 +96,21 @@ class Params(eqx.Module):
       ~5e-4 of the weight and the mass.
     """
 
-    R: Float[Array, "*batch"] = _field(1e-3)
-    rho: Float[Array, "*batch"] = _field(2500.0)
-    g: Float[Array, "*batch"] = _field(9.81)
-    E_star: Float[Array, "*batch"] = _field(36.8e9)
-    eps: Float[Array, "*batch"] = _field(0.82)
-    gamma: Float[Array, "*batch"] = _field(0.072)
-    theta: Float[Array, "*batch"] = _field(0.0)
-    Vt: Float[Array, "*batch"] = _field(0.25)
-    eta: Float[Array, "*batch"] = _field(1.0e-3)
-    delta: Float[Array, "*batch"] = _field(1e-6)
-    h_film: Float[Array, "*batch"] = _field(0.0)
-    eta_air: Float[Array, "*batch"] = _field(1.8e-5)
-    rho_air: Float[Array, "*batch"] = _field(1.2)
-    tau_b: Float[Array, "*batch"] = _field(0.0)
-    rho_liq: Float[Array, "*batch"] = _field(1000.0)
+    R: Float[Array, "*batch"] = _field(1e-3, "R")
+    rho: Float[Array, "*batch"] = _field(2500.0, "rho")
+    g: Float[Array, "*batch"] = _field(9.81, "g")
+    E_star: Float[Array, "*batch"] = _field(36.8e9, "E_star")
+    eps: Float[Array, "*batch"] = _field(0.82, "eps")
+    gamma: Float[Array, "*batch"] = _field(0.072, "gamma")
+    theta: Float[Array, "*batch"] = _field(0.0, "theta")
+    Vt: Float[Array, "*batch"] = _field(0.25, "Vt")
+    eta: Float[Array, "*batch"] = _field(1.0e-3, "eta")
+    delta: Float[Array, "*batch"] = _field(1e-6, "delta")
+    h_film: Float[Array, "*batch"] = _field(0.0, "h_film")
+    eta_air: Float[Array, "*batch"] = _field(1.8e-5, "eta_air")
+    rho_air: Float[Array, "*batch"] = _field(1.2, "rho_air")
+    tau_b: Float[Array, "*batch"] = _field(0.0, "tau_b")
+    rho_liq: Float[Array, "*batch"] = _field(1000.0, "rho_liq")
     # the options as str, checked against GEOMETRIES, DRAG_LAWS and BRIDGE_MODELS below: a
     # Literal would let a runtime type checker raise a bare type error before the ValueError
     # that names the choices
