@@ -77,7 +77,7 @@ def _plot_drop(params, args, traj) -> None:
     E_n, E_next = E[:n], E[1 : n + 1]
     keep = E_next > 0
     if keep.sum() >= 1:
-        lowest = float(params.m * params.g * params.h_film) * (1 + 1e-9)
+        lowest = float(params.weight * params.s_start) * (1 + 1e-9)
         grid = np.linspace(max(E_n.min() * 0.5, lowest), E[0] * 1.05, 60)
         model = (grid, np.asarray(return_map(params, grid)))
         plots.plot_return_map(
@@ -225,7 +225,7 @@ def cmd_fit(args) -> None:
         for name, data in fit.data.items():
             p = fitted[name]
             E_n = np.asarray(data.E_n)
-            lowest = float(p.m * p.g * p.h_film) * (1 + 1e-9) + 1e-15
+            lowest = float(p.weight * p.s_start) * (1 + 1e-9) + 1e-15
             grid = np.linspace(max(E_n.min() * 0.8, lowest), E_n.max() * 1.05, 48)
             curves[name] = (grid, np.asarray(return_map(p, grid)))
         synthetic = any("SYNTHETIC" in d.comment.upper() for d in fit.data.values())

@@ -87,16 +87,10 @@ CASES = [
     ),
     ("unknown DEM preset", lambda d: im.dem_preset("pfc"), ValueError, r"unknown DEM preset"),
     (
-        "a drop in a liquid",
-        lambda d: im.drop(Params(buoyancy=True), 0.02, 2),
+        "a drop of a sphere lighter than its liquid",
+        lambda d: im.drop(Params(buoyancy=True, rho=900.0, rho_air=1000.0), 0.02, 2),
         ValueError,
-        r"drop with buoyancy=True is not modelled yet",
-    ),
-    (
-        "flights in a liquid",
-        lambda d: im.from_bounce_times([0.0, 0.1, 0.18], Params(buoyancy=True)),
-        ValueError,
-        r"buoyancy=True are not modelled yet",
+        r"denser than its fluid",
     ),
     (
         "a dynamic bridge with Willett's full fit",

@@ -27,8 +27,6 @@ def _check_params(params: Params, who: str) -> tuple[float, float, float, float]
             f"{who}: needs geometry='sphere-plate' (a grain bouncing on a plate under gravity), "
             f"got {params.geometry!r}"
         )
-    if params.buoyancy:
-        raise ValueError(f"{who}: flights with buoyancy=True are not modelled yet")
     for name in ("R", "rho", "g", "eta_air", "rho_air", "Vt", "theta"):
         _scalar(params, name)
     g = float(params.g)
@@ -36,7 +34,9 @@ def _check_params(params: Params, who: str) -> tuple[float, float, float, float]
         raise ValueError(f"{who}: needs gravity, Params.g = {g!r} m/s^2 must be > 0")
     # above the rupture gap and above the film, nothing but gravity and air moves the grain
     near_plate = max(float(params.s_c), float(params.h_film))
-    return float(params.m), g, near_plate, float(drag_rate(params))
+    # (inertia, weight / inertia): m and g, or with buoyancy m + m_f/2 and the buoyant
+    # acceleration, whose product is the weight that turns heights into energies
+    return float(params.inertia), float(params.g_apparent), near_plate, float(drag_rate(params))
 
 
 def _check_finite(a, name: str) -> None:

@@ -111,7 +111,6 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
     speed, stands in for their input speeds (a skipped integrated fall reports speed 0,
     which the impact would reject).
     """
-    m, g = params.m, params.g
     height = apex - params.s_start
     falls = alive & (height > 0)
     budget = dict(max_steps=opts.solver.max_steps, rtol=opts.solver.rtol, atol=opts.solver.atol)
@@ -135,7 +134,7 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
         RESULTS.where(falls, down.result, RESULTS.successful), hit.result, flights
     )
     return dict(
-        E_next=m * g * next_apex,
+        E_next=params.weight * next_apex,
         apex=next_apex,
         alive=bounced,
         impact=hit,
@@ -153,11 +152,15 @@ def _bounce(params: Params, apex, alive, v_spare, opts: DropOptions):
 def check_drop_params(params: Params):
     if params.geometry != "sphere-plate":
         raise ValueError("a drop needs geometry='sphere-plate' (two grains do not bounce apart)")
-    if params.buoyancy:
-        raise ValueError(
-            "a drop with buoyancy=True is not modelled yet: its flights would need the "
-            "buoyant weight and the added mass too (impact takes it)"
-        )
+    if params.buoyancy and not any(
+        isinstance(x, jax.core.Tracer) for x in (params.rho, params.rho_air)
+    ):
+        if np.any(np.asarray(params.rho) <= np.asarray(params.rho_air)):
+            raise ValueError(
+                "a drop with buoyancy=True needs a sphere denser than its fluid "
+                f"(rho = {np.asarray(params.rho)!r}, rho_air = {np.asarray(params.rho_air)!r}): "
+                "a lighter one rises"
+            )
     g = params.g
     if not isinstance(g, jax.core.Tracer) and np.any(np.asarray(g) <= 0):
         raise ValueError(f"a drop needs gravity: Params.g = {np.asarray(g)!r} must be > 0")
@@ -247,7 +250,7 @@ def drop_program(
     codes = seq["result"]
     first = jnp.argmax(codes != 0)
     result = first_failure(inputs, from_code(codes[first]))
-    m_g = params.m * params.g
+    m_g = params.weight
     drop_result = DropResult(
         E=jnp.concatenate([jnp.reshape(m_g * H0, (1,)), seq["E_next"]]),
         t_apex=jnp.concatenate([jnp.zeros((1,)), seq["t_apex"]]),
@@ -337,7 +340,7 @@ def bounce_from_energy(params: Params, E_n, opts: DropOptions):
 
     The return map's model, shared by `return_map` and the fits.
     """
-    apex = E_n / (params.m * params.g)
+    apex = E_n / params.weight
     falls = apex > params.s_start
     v_spare = jnp.sqrt(2.0 * params.g * jnp.where(falls, apex - params.s_start, 1.0))
     inputs = fail_where(~(falls & jnp.isfinite(apex)), RESULTS.below_film, range_result(params))
@@ -414,7 +417,7 @@ def return_map(
         if not np.all(np.isfinite(arr) & (arr > 0)):
             raise ValueError(f"E_n must be finite and > 0 J, got {arr!r}")
         if not any(isinstance(x, jax.core.Tracer) for x in (params.m, params.g)):
-            _check_height(params, arr / np.asarray(params.m * params.g), "E_n / (m g)")
+            _check_height(params, arr / np.asarray(params.weight), "E_n / (m g)")
     solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     opts = check_options(params, solver, flight)
     E_next, codes = _return_map_chunked(params, jnp.asarray(E_n, jnp.float64), opts)

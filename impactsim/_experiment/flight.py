@@ -1,9 +1,11 @@
 """Free flights between impacts: gravity and air drag, no liquid.
 
 With Stokes drag, m dv/dt = -m g - b v, the flight has a closed form in the drag rate
-k = b / m (`stokes_path`, `rise`, `fall`); with Schiller-Naumann drag it is integrated by the
-same fused Dopri8 integrator as the impact phases (`method="integrated"` does that for
-Stokes too, so the two can be checked against each other).
+k = b / m (`stokes_path`, `rise`, `fall`; in a liquid, `buoyancy=True`, m is the inertia
+m + m_f/2 and g the apparent gravity (m - m_f) g / (m + m_f/2)); with Schiller-Naumann
+drag it is integrated by the same fused Dopri8 integrator as the impact phases
+(`method="integrated"` does that for Stokes too, so the two can be checked against each
+other).
 
 The closed forms are written through functions that stay accurate as k -> 0 (series below a
 threshold), so k = 0 (no air) is the ballistic flight and derivatives stay finite.
@@ -79,8 +81,9 @@ def stokes_apex_height(
 
 
 def drag_rate(params: Params) -> Batched:
-    """Stokes drag per unit mass, k = 6 pi eta_air R / m [1/s] (the flight's 1 / tau)."""
-    return 6.0 * jnp.pi * params.eta_air_eff * params.R / params.m
+    """Stokes drag per unit mass, k = 6 pi eta_air R / m [1/s] (the flight's 1 / tau; with
+    `buoyancy` over the inertia m + m_fluid / 2)."""
+    return 6.0 * jnp.pi * params.eta_air_eff * params.R / params.inertia
 
 
 def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike, xp=jnp):
@@ -94,7 +97,7 @@ def stokes_path(params: Params, s0: ArrayLike, v0: ArrayLike, t: ArrayLike, xp=j
 
     `(s, v)` [m, m/s].
     """
-    rate, g = drag_rate(params), params.g
+    rate, g = drag_rate(params), params.g_apparent
     if xp is not jnp:
         rate, g = float(rate), float(g)
     x = rate * t
@@ -284,7 +287,7 @@ def _rise(
     """`rise` inside the program: the failure, if any, in `FlightEnd.result`."""
     method = _check_method(params, method)
     gravity = _check_gravity(params, "rise")
-    g, m = params.g, params.m
+    g, m = params.g_apparent, params.inertia  # weight / inertia, and the inertia
     if method == "closed-form":
         u = drag_rate(params) * v0 / g
         duration = v0 / g * _log1p_over(u)
@@ -367,7 +370,7 @@ def _fall(
 ) -> FlightEnd:
     method = _check_method(params, method)
     gravity = _check_gravity(params, "fall")
-    g, m = params.g, params.m
+    g, m = params.g_apparent, params.inertia  # weight / inertia, and the inertia
     if method == "closed-form":
         k = drag_rate(params)
         falls = H > 0

@@ -191,7 +191,7 @@ def trajectory(
     result = _drop_from_dict({k: x for k, x in out.items() if not k.startswith("segment.")})
     check_result(result.result, "trajectory")
     method = _check_method(params, flight)
-    m, g = float(params.m), float(params.g)
+    m, g = float(params.m), float(params.weight / params.m)  # m g: the (buoyant) weight
     coef_flight = Coefficients.for_flight(params)
     coef_impact = Coefficients.from_params(params)
 
@@ -261,7 +261,7 @@ def trajectory(
     if last.any():
         s[last], v[last] = float(impacts.s_end[n_imp - 1]), 0.0
         kind[last] = SEGMENTS.index("captured")
-    energy = 0.5 * m * v**2 + m * g * s
+    energy = 0.5 * float(params.inertia) * v**2 + m * g * s
     return Trajectory(
         t=jnp.asarray(frames),
         s=jnp.asarray(s),

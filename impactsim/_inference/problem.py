@@ -282,7 +282,7 @@ def _build_problem(data, params, free, shared, priors, solver, tol, fit_steps) -
                 )
         if any(np.ndim(v) for v in p.float_fields().values()):
             raise ValueError(f"params for {s!r} must be scalar (no batched fields)")
-        mg = float(p.m * p.g)
+        mg = float(p.weight)
         low = np.asarray(data[s].E_n) <= mg * float(p.s_start)
         if low.any():
             i = int(np.flatnonzero(low)[0])

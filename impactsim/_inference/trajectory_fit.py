@@ -75,7 +75,7 @@ def _flight_frames(params: Params, result, H0, tau, opts: DropOptions):
     closed form, or the drag law integrated from the flight's start to each frame at the
     solver's tolerances.
     """
-    m_g = params.m * params.g
+    m_g = params.weight
     rupture = result.t_impact + result.impacts.t_end
     starts = jnp.stack([result.t_apex[:-1], result.t_impact, rupture], axis=1).reshape(-1)
     j = jnp.searchsorted(starts, tau, side="right") - 1

@@ -238,11 +238,23 @@ class Params(eqx.Module):
         return 4.0 / 3.0 * jnp.pi * self.R**3 * self.rho_air
 
     @property
+    def inertia(self) -> Float[Array, "*batch"]:
+        """One sphere's inertia [kg]: m, or with `buoyancy` m + m_fluid / 2 (the added
+        mass of the fluid it carries along)."""
+        return self.m + 0.5 * self.m_fluid if self.buoyancy else self.m
+
+    @property
     def ms(self) -> Float[Array, "*batch"]:
-        """Reduced inertia: m on a plate, m/2 for two equal spheres [kg]; with `buoyancy`
-        each sphere's mass carries the added mass m_fluid / 2."""
-        inertia = self.m + 0.5 * self.m_fluid if self.buoyancy else self.m
-        return inertia / 2 if self.two_spheres else inertia
+        """Reduced inertia: `inertia` on a plate, half of it for two equal spheres [kg]."""
+        return self.inertia / 2 if self.two_spheres else self.inertia
+
+    @property
+    def g_apparent(self) -> Float[Array, "*batch"]:
+        """The acceleration gravity gives a free sphere [m/s^2]: g, or with `buoyancy`
+        g (m - m_fluid) / (m + m_fluid / 2) (weight over inertia)."""
+        if self.buoyancy:
+            return self.g * (self.m - self.m_fluid) / self.inertia
+        return self.g
 
     @property
     def weight(self) -> Float[Array, "*batch"]:
