@@ -62,3 +62,28 @@ def test_wet_restitution_against_stokes_number_through_a_film():
     assert np.all(np.diff(eps_wet) >= -1e-9 * eps_wet.max())
     assert np.all(out["stuck"][St < 5]) and not np.any(out["stuck"][St > 50])
     assert 0.5 < eps_wet[-1] < float(fields["eps"][0])
+
+
+def test_derivatives_are_finite_over_the_draw(drawn):
+    """The same 10^4 sets, each output with its derivative along a fixed direction in
+    log-parameter space (every field and v_in at once, forward mode through the solver:
+    `bench_random_params.DIRECTION`): every derivative finite, and the outputs the forward
+    program's to the solvers' accuracy: another program rounds differently, and its steps
+    follow. Energies are held to that of the impact's largest term (an energy far below it
+    differs relatively, as the ledger does), speeds to that of v_in: 1e-9 on the explicit
+    integrator (1.4e-10 measured), 1e-5 where the approach creeps (2.4e-7). t_end to 1e-5
+    of itself everywhere: a capture's instant is resolved to ~1e-6 of its settling or of
+    its creep (measured between the two programs: 1.7e-8 and 2.1e-6; 1.5e-6 against
+    scipy)."""
+    fields, forward = drawn
+    _, speeds = draw(10_000, seed=12)
+    out = run_batch(fields, speeds, chunk=2000, directional=True)
+    assert np.all(out["code"] == 0)
+    energies = [k for k in OUTPUTS if k == "E_out" or k.startswith("loss_")]
+    largest = np.max([np.abs(forward[k]) for k in ["E_in", *energies]], axis=0)
+    for k in OUTPUTS:
+        assert np.all(np.isfinite(out[f"d_{k}"])), k
+        scale = largest if k in energies else speeds if k == "v_out" else np.abs(forward[k])
+        tolerance = np.where(forward["creeps"] | (k == "t_end"), 1e-5, 1e-9)
+        assert np.all(np.abs(out[k] - forward[k]) <= tolerance * scale), k
+    assert np.count_nonzero(out["d_v_out"]) > 1000  # the direction moves the rebounds
