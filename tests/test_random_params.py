@@ -1,7 +1,8 @@
 """Every valid parameter set finishes: seeded draws of 10^4 sets over wide physical ranges
 (those of `benchmarks/bench_random_params.py`), films for half of them, both geometries.
-Each draw runs through one program in batches of 600 (300): compiled once, the 10^4 sets
-take ~10 s."""
+The plate's draw runs through one program in batches of 600 (compiled once, the 10^4 sets
+take ~10 s) and again through its derivative program in batches of 2000; the two spheres'
+through the derivative program alone."""
 
 import sys
 from pathlib import Path
@@ -31,10 +32,13 @@ def test_every_set_finishes_with_finite_outputs(drawn):
 
 
 def test_two_spheres_finish_too():
+    # through the derivative program (as below): outputs and derivatives in one run
     fields, speeds = draw(10_000, seed=13)
-    out = run_batch(fields, speeds, chunk=300, geometry="sphere-sphere")
+    out = run_batch(fields, speeds, chunk=2000, geometry="sphere-sphere", directional=True)
     assert np.all(out["code"] == 0), np.unique(out["code"], return_counts=True)
     assert np.all([np.isfinite(out[k]) for k in OUTPUTS])
+    assert np.all([np.isfinite(out[f"d_{k}"]) for k in OUTPUTS])
+    assert np.count_nonzero(out["d_v_out"]) > 1000
     assert np.max(out["ledger_largest"]) < 1e-8
     assert not out["creeps"].any()  # nothing pulls two spheres through the film
 
