@@ -191,7 +191,8 @@ def trajectory(
     result = _drop_from_dict({k: x for k, x in out.items() if not k.startswith("segment.")})
     check_result(result.result, "trajectory")
     method = _check_method(params, flight)
-    m, g = float(params.m), float(params.weight / params.m)  # m g: the (buoyant) weight
+    # energies: the (buoyant) weight times the gap, and the inertia's kinetic energy
+    weight, inertia = float(params.weight), float(params.inertia)
     coef_flight = Coefficients.for_flight(params)
     coef_impact = Coefficients.from_params(params)
 
@@ -217,7 +218,7 @@ def trajectory(
 
     t_stop = 0.0
     for n in range(n_imp):
-        apex = E[n] / (m * g)
+        apex = E[n] / weight
         flight_piece(t_apex[n], t_impact[n], apex, 0.0)
         for i, phase in enumerate(SEGMENT_PHASES):
             if not bool(seg["active"][n, i]):
@@ -238,7 +239,7 @@ def trajectory(
         t_stop = t_apex[n + 1]
     free_at_end = n_imp == 0 or not stuck[n_imp - 1]
     if free_at_end:
-        apex = E[n_imp] / (m * g)
+        apex = E[n_imp] / weight
         height = apex - float(params.h_film)
         if height > 0:
             t_fall = float(fall(params, jnp.asarray(height), method=flight).duration)
@@ -261,7 +262,7 @@ def trajectory(
     if last.any():
         s[last], v[last] = float(impacts.s_end[n_imp - 1]), 0.0
         kind[last] = SEGMENTS.index("captured")
-    energy = 0.5 * float(params.inertia) * v**2 + m * g * s
+    energy = 0.5 * inertia * v**2 + weight * s
     return Trajectory(
         t=jnp.asarray(frames),
         s=jnp.asarray(s),

@@ -46,7 +46,9 @@ from .phases import (
     CONTACT_UNCLAMPED,
     WITHDRAWAL,
     PhaseEnd,
+    booked,
     run_phase,
+    scaled_field,
 )
 
 _GAP = GapClock()
@@ -74,15 +76,16 @@ class Growth(eqx.Module):
         return dataclasses.replace(coef, Vw=Vw, s_c=s_c)
 
 
+_WITHDRAWAL_FIELD = scaled_field(withdrawal_law, _GAP)
+# the approach's field reads (coef, scales) of its longer args, as the gap clock does
+_approach_field = scaled_field(approach_law, _GAP)
+
+
 def _growing_field(y, args):
     """The withdrawal within reach (GapClock): Willett's force at the current volume."""
     coef, scales, _, growth, _ = args
     c = growth.coefficients(coef, growth.fraction(y[-1] * scales.L / scales.V))
-    s, v = y[0] * scales.L, y[1] * scales.V
-    force, power = withdrawal_law(s, v, c)
-    rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
-    dt_dsigma, d_extra = _GAP.rates(y, (coef, scales))
-    return jnp.concatenate([dt_dsigma * rates, jnp.reshape(d_extra, (1,))])
+    return _WITHDRAWAL_FIELD(y, (c, scales))
 
 
 def _growing_conditions():
@@ -116,15 +119,6 @@ def _approach_to(target):
     return [arrives, caught], (False, False)
 
 
-def _approach_field(y, args):
-    coef, scales = args[0], args[1]
-    s, v = y[0] * scales.L, y[1] * scales.V
-    force, power = approach_law(s, v, coef)
-    rates = jnp.concatenate([jnp.stack([y[1], force * scales.accel]), power * scales.power])
-    dt_dsigma, d_extra = _GAP.rates(y, (coef, scales))
-    return jnp.concatenate([dt_dsigma * rates, jnp.reshape(d_extra, (1,))])
-
-
 def _run(field, conditions, directions, s0, v0, coef, L, V, args, skip, opts) -> PhaseEnd:
     """`phases.run_phase` for a phase whose field and events see more than (s, v, coef):
     in the gap clock (its extra component the scaled time), from gap s0 and speed v0."""
@@ -156,14 +150,6 @@ def _run(field, conditions, directions, s0, v0, coef, L, V, args, skip, opts) ->
     )
 
 
-def _masked(end: PhaseEnd, active):
-    return (
-        jnp.where(active, end.losses, 0.0),
-        jnp.where(active, end.duration, 0.0),
-        jnp.where(active, end.num_steps, 0),
-    )
-
-
 def dynamic_impact(params: Params, v_in, masked, inputs, solver, v_floor_ratio: float):
     """One impact with the dynamic bridge: `(outputs, segments, result)` as
     `impact._phase_by_phase` returns them."""
@@ -176,14 +162,6 @@ def dynamic_impact(params: Params, v_in, masked, inputs, solver, v_floor_ratio: 
     )
     zero = jnp.zeros_like(v_in)
     h_b = jnp.where(bridge, params.h_b, 0.0)
-    growth = Growth(
-        T0=zero,
-        tau=params.bridge_time,
-        Vw=coef.Vw,
-        Rb=coef.Rb,
-        theta=params.theta,
-        rupture=params.rupture,
-    )
 
     # 1. The approach: from s_start to s_mid (in the film if h_film >= h_b, else within
     #    reach and dry), then from s_mid to touch (in the film and within reach).
@@ -240,7 +218,14 @@ def dynamic_impact(params: Params, v_in, masked, inputs, solver, v_floor_ratio: 
     left_contact = released & ~caught_in_coast
     slow_exit = left_contact & bridge & (v_left <= v_floor)
     in_growing = left_contact & bridge & ~slow_exit
-    growth = dataclasses.replace(growth, T0=reach_time)
+    growth = Growth(
+        T0=reach_time,
+        tau=params.bridge_time,
+        Vw=coef.Vw,
+        Rb=coef.Rb,
+        theta=params.theta,
+        rupture=params.rupture,
+    )
     L_w = jnp.where(bridge, coef.s_c, params.R)
     conditions, directions = _growing_conditions()
     growing = _run(
@@ -269,19 +254,15 @@ def dynamic_impact(params: Params, v_in, masked, inputs, solver, v_floor_ratio: 
         (growing, in_growing),
         (frozen, in_frozen),
     ]
-    losses, time, steps = (sum(x) for x in zip(*(_masked(p, a) for p, a in phases)))
+    losses, time, steps = booked(phases)
     losses = losses.at[0].add(release_loss)
-    s_end = jnp.select(
+    s_end, v_end = jnp.select(
         [caught_above, caught_below, caught_on_plate, caught_in_coast | slow_exit,
          ruptured_within | caught_within, in_frozen],
-        [first.s, second.s, contact.s, s_left, growing.s, frozen.s],
-        default=s_left,
-    )  # fmt: skip
-    v_end = jnp.select(
-        [caught_above, caught_below, caught_on_plate, caught_in_coast | slow_exit,
-         ruptured_within | caught_within, in_frozen],
-        [first.v, second.v, contact.v, v_left, growing.v, frozen.v],
-        default=v_left,
+        [jnp.stack([p.s, p.v]) for p in (first, second, contact)]
+        + [jnp.stack([s_left, v_left])]
+        + [jnp.stack([p.s, p.v]) for p in (growing, frozen)],
+        default=jnp.stack([s_left, v_left]),
     )  # fmt: skip
     # on the event surfaces, to solver accuracy: the overlap's end, or the rupture gap
     s_end = jnp.where(~stuck & ~bridge, 0.0, s_end)

@@ -50,10 +50,15 @@ def contact_damping_force(xi: ArrayLike, xi_dot: ArrayLike, c_damp: ArrayLike) -
     return c_damp * safe_power(xi, 0.25) * xi_dot
 
 
+def willett_polynomial(S: ArrayLike) -> Batched:
+    """F0 / F of Willett's closed form (his eq. 12) at S = (s / Rb) / sqrt(Vw) >= 0:
+    1 + 1.05 S + 2.5 S^2."""
+    return 1.0 + S * (1.05 + 2.5 * S)
+
+
 def willett_denominator(s: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Batched:
-    """1 + 1.05 S + 2.5 S^2 with S = (s / Rb) / sqrt(Vw), evaluated at max(s, 0)."""
-    S = jnp.maximum(s, 0.0) / (Rb * jnp.sqrt(Vw))
-    return 1.0 + 1.05 * S + 2.5 * S**2
+    """`willett_polynomial` at the gap max(s, 0)."""
+    return willett_polynomial(jnp.maximum(s, 0.0) / (Rb * jnp.sqrt(Vw)))
 
 
 def capillary_force(s: ArrayLike, F0: ArrayLike, Rb: ArrayLike, Vw: ArrayLike) -> Batched:

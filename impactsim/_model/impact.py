@@ -43,7 +43,7 @@ from .phases import (
     CONTACT_CLAMPED,
     CONTACT_UNCLAMPED,
     WITHDRAWAL,
-    PhaseEnd,
+    booked,
     run_phase,
 )
 
@@ -109,15 +109,6 @@ class ImpactResult(eqx.Module):
 
     def losses(self) -> dict[str, Float[ArrayLike, "*batch"]]:
         return {name: getattr(self, f"loss_{name}") for name in CHANNELS}
-
-
-def _masked(end: PhaseEnd, active):
-    """A phase's losses, duration and step count where it ran, zero where it was skipped."""
-    return (
-        jnp.where(active, end.losses, 0.0),
-        jnp.where(active, end.duration, 0.0),
-        jnp.where(active, end.num_steps, 0),
-    )
 
 
 def _impact_floats(
@@ -246,7 +237,7 @@ def _phase_by_phase(params: Params, v_in, masked, inputs, solver: SolverOptions)
     phases = [(approach, has_film), (contact, in_contact), (withdrawal, in_withdrawal)]
     if coast is not None:
         phases.append((coast, in_coast))
-    losses, time, steps = (sum(x) for x in zip(*(_masked(p, a) for p, a in phases)))
+    losses, time, steps = booked(phases)
     losses = losses.at[0].add(release_loss)
 
     s_end = jnp.select(

@@ -88,7 +88,7 @@ class Coefficients(eqx.Module):
         """F0 / F_cap at Willett's S = (s / Rb) / sqrt(Vw) >= 0, for the `capillary` law."""
         if self.capillary == "willett-full":
             return forces.willett_fit_denominator(S, *self.fit)
-        return 1.0 + S * (1.05 + 2.5 * S)
+        return forces.willett_polynomial(S)
 
     def air(self, v):
         return forces.air_drag(v, self.eta_air, self.R, self.rho_air, self.drag)

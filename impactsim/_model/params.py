@@ -186,7 +186,7 @@ class Params(eqx.Module):
         # S+ -> 0); elsewhere it is used outside the volumes and angles it was fitted to
         if not (_is_concrete(self.Vt) and _is_concrete(self.theta) and _is_concrete(self.R)):
             return
-        Vw = np.asarray(self.Vt * (self.R / self.Rb) ** 3, dtype=float)
+        Vw = np.asarray(self.Vw, dtype=float)
         theta = np.broadcast_to(np.asarray(self.theta, dtype=float), Vw.shape)
         f4 = forces.willett_fit_coefficients(Vw, theta, xp=np)[3]
         bad = (Vw > 0) & ~(f4 < 0)

@@ -51,6 +51,20 @@ class PhaseEnd(eqx.Module):
     result: RESULTS  # successful: an event (or the skip flag) ended it, not t1 or max_steps
 
 
+def booked(phases) -> tuple:
+    """The summed losses, durations and step counts of `phases`, pairs (PhaseEnd, ran):
+    each counts where it ran, zero where it was skipped."""
+    parts = [
+        (
+            jnp.where(ran, end.losses, 0.0),
+            jnp.where(ran, end.duration, 0.0),
+            jnp.where(ran, end.num_steps, 0),
+        )
+        for end, ran in phases
+    ]
+    return tuple(sum(x) for x in zip(*parts))
+
+
 _TIME, _FUSED = TimeClock(), FusedDopri8()  # the defaults: time itself, the fused Dopri8
 
 
