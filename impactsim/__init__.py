@@ -8,7 +8,8 @@ names are re-exported here (arrows point one way, from each line to those above 
 - `_solver`: the fused Dopri8 step with exact events, the stiff integrator, derivatives;
 - `_model`: parameters, force laws, restitution, phases, the phase machine, `impact`;
 - `_experiment`: flights, drops and return maps, trajectories, tracking of records;
-- `_inference`: fits of return maps and trajectories, fit files, sensitivities;
+- `_inference`: fits of return maps, trajectories and apex chains, experiment design, fit
+  files, sensitivities;
 - `_sweep`: sweeps over parameter grids, on every device, to xarray, Zarr and Dask;
 - `plots`, `report`, `cli`: figures, tables and the command line.
 """
@@ -39,7 +40,13 @@ from ._experiment.tracking import apex_energies as apex_energies  # noqa: E402
 from ._experiment.tracking import fit_flights as fit_flights  # noqa: E402
 from ._experiment.trajectory import Trajectory as Trajectory  # noqa: E402
 from ._experiment.trajectory import trajectory as trajectory  # noqa: E402
+from ._inference.chain_fit import ApexSequence as ApexSequence  # noqa: E402
+from ._inference.chain_fit import fit_apex_chain as fit_apex_chain  # noqa: E402
 from ._inference.coordinates import Prior as Prior  # noqa: E402
+from ._inference.design import DesignResult as DesignResult  # noqa: E402
+from ._inference.design import Experiment as Experiment  # noqa: E402
+from ._inference.design import camera_apex_error as camera_apex_error  # noqa: E402
+from ._inference.design import design as design  # noqa: E402
 from ._inference.fit_result import FitError as FitError  # noqa: E402
 from ._inference.fit_result import FitResult as FitResult  # noqa: E402
 from ._inference.fitting import fit_return_map as fit_return_map  # noqa: E402
@@ -75,6 +82,12 @@ __all__ = [
     "Prior",
     "fit_return_map",
     "fit_trajectory",
+    "fit_apex_chain",
+    "ApexSequence",
+    "design",
+    "Experiment",
+    "DesignResult",
+    "camera_apex_error",
     "fit_wet_restitution",
     "WetRestitutionFit",
     "ImpactResult",

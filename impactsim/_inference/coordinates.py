@@ -21,9 +21,10 @@ FIELDS = tuple(FIELD_RANGES)  # every float field of Params, in declaration orde
 Z_LIMIT = 30.0  # |z| bound: exp(+-30) and sigmoid(+-30) stay finite and in range
 
 
-# Fit entries that are not Params fields: a trajectory's release height (positive: log map)
-# and release time (any sign: the identity map, marked by an upper bound of nan).
-NUISANCE_UPPER = {"H0": math.inf, "t0": math.nan}
+# Fit entries that are not Params fields: a trajectory's release height and a drop's first
+# apex energy in a chain fit (positive: log map), and the release time (any sign: the
+# identity map, marked by an upper bound of nan).
+NUISANCE_UPPER = {"H0": math.inf, "t0": math.nan, "E0": math.inf}
 
 
 def _upper(name: str) -> float:
@@ -59,6 +60,21 @@ def _natural(z, hi):
     bounded = jnp.where(finite, hi, 1.0) * jax.nn.sigmoid(clipped)
     mapped = jnp.where(finite, bounded, jnp.exp(clipped))
     return jnp.where(jnp.isnan(hi), z, mapped)
+
+
+def pick(entry, natural, base):
+    """The natural value of free entry `entry` where it is >= 0, else `base` (fixed)."""
+    return jnp.where(entry >= 0, natural[jnp.maximum(entry, 0)], base)
+
+
+def field_values(natural, entry_of, base, driven) -> dict:
+    """Every Params field at the entries' natural values: field f from entry `entry_of[f]`
+    (-1: fixed at `base[f]`). A field outside `driven` (the fields some entry drives) is a
+    constant, so its tangent is a symbolic zero and the simulator's Jacobian skips it."""
+    return {
+        name: pick(entry_of[f], natural, base[f]) if name in driven else base[f]
+        for f, name in enumerate(FIELDS)
+    }
 
 
 def _natural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:

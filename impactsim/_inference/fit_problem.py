@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 
+from .._model.params import STATIC_OPTIONS
 from .coordinates import Prior, to_unconstrained
 
 ENTRY_BUCKET = 4  # free entries are padded to a multiple of this (one compilation)
@@ -77,3 +79,28 @@ class AbstractFitProblem(abc.ABC):
         for e, name in enumerate(self.names):
             z[e] = to_unconstrained(self.entry_field[e], start[name])
         return z
+
+
+class AbstractOneSetProblem(AbstractFitProblem):
+    """A fit of one data set through the drop simulator, with nuisance entries beside the
+    fields (the trajectory fit's release, the chain fit's first apexes): one base `Params`,
+    in `params[set_name]`, every entry acting on the one set."""
+
+    set_name: ClassVar[str]
+
+    @property
+    def sets(self) -> tuple[str, ...]:
+        return (self.set_name,)
+
+    @property
+    def entry_sets(self) -> tuple[tuple[str, ...], ...]:
+        return tuple(self.sets for _ in self.names)
+
+    @property
+    def statics(self) -> dict:
+        """The base Params' static options (the compiled residuals' structure)."""
+        p = self.params[self.set_name]
+        return {name: getattr(p, name) for name in STATIC_OPTIONS}
+
+    def model_note(self, model: np.ndarray) -> str:
+        return ""

@@ -272,6 +272,26 @@ def _fixed_fields(problem: AbstractFitProblem) -> list[str]:
     return out
 
 
+def covariances(Jz: np.ndarray, z: np.ndarray, hi: np.ndarray, scale: float = 1.0):
+    """The covariance (J^T J)^-1 of the unconstrained z (times `scale`, the reduced chi^2
+    where sigma is not known) and of the natural values, from the Jacobian `Jz` of the
+    weighted residuals at `z`; `hi` the entries' upper bounds (`coordinates._upper`)."""
+    k = Jz.shape[1]
+    # by SVD: a direction the data do not see gets infinite variance
+    U, sv, Vt = np.linalg.svd(Jz, full_matrices=False)
+    with np.errstate(divide="ignore"):
+        inv_s2 = np.where(sv > sv[0] * 1e-12, 1.0 / sv**2, np.inf)
+    cov_z = (Vt.T * inv_s2) @ Vt if np.all(np.isfinite(inv_s2)) else np.full((k, k), np.inf)
+    cov_z = cov_z * scale
+    d = _dnatural_np(z, hi)
+    # dp/dz as the model has it (zero past the clip, where cov_z is infinite): nothing is
+    # known there of the parameter, so its variance is infinite, not inf * 0
+    outer = np.outer(d, d)
+    with np.errstate(invalid="ignore"):
+        covariance = np.where(np.isinf(cov_z) & (outer == 0), np.inf, cov_z * outer)
+    return cov_z, covariance
+
+
 def _finish(problem: AbstractFitProblem, sol: _Solution, z0: np.ndarray) -> FitResult:
     k = len(problem.names)
     n = problem.num_points()
@@ -316,21 +336,10 @@ def _finish(problem: AbstractFitProblem, sol: _Solution, z0: np.ndarray) -> FitR
     chi2_prior = float(np.sum(r[prior_rows] ** 2))
     cost = float(np.sum(r_min[rows] ** 2))
     dof = n + len(problem.priors) - k
-    # covariance (J^T J)^-1 by SVD: a direction the data do not see gets infinite variance
-    U, sv, Vt = np.linalg.svd(Jz, full_matrices=False)
-    with np.errstate(divide="ignore"):
-        inv_s2 = np.where(sv > sv[0] * 1e-12, 1.0 / sv**2, np.inf)
-    cov_z = (Vt.T * inv_s2) @ Vt if np.all(np.isfinite(inv_s2)) else np.full((k, k), np.inf)
-    if not problem.absolute_sigma:
-        cov_z = cov_z * (cost / dof if dof > 0 else np.nan)
     hi = np.array([_upper(f) for f in problem.entry_field])
+    scale = 1.0 if problem.absolute_sigma else (cost / dof if dof > 0 else np.nan)
+    cov_z, covariance = covariances(Jz, z[:k], hi, scale)
     best = _natural_np(z[:k], hi)
-    d = _dnatural_np(z[:k], hi)
-    # dp/dz as the model has it (zero past the clip, where cov_z is infinite): nothing is
-    # known there of the parameter, so its variance is infinite, not inf * 0
-    outer = np.outer(d, d)
-    with np.errstate(invalid="ignore"):
-        covariance = np.where(np.isinf(cov_z) & (outer == 0), np.inf, cov_z * outer)
     stderr_log = np.where(np.isinf(hi), np.sqrt(np.diag(cov_z)), np.nan)
     fitted, model_by_set = problem.fitted(best, model)
     return FitResult(

@@ -30,10 +30,10 @@ from .._experiment.drop import DropOptions, check_drop_params, check_options, dr
 from .._experiment.flight import integrated_path, stokes_path
 from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
-from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
+from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
-from .coordinates import FIELDS, _as_prior, _natural, _upper
-from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
+from .coordinates import FIELDS, _as_prior, _natural, _upper, field_values, pick
+from .fit_problem import ENTRY_BUCKET, AbstractOneSetProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
 from .least_squares import _solve, residual_noise
@@ -105,19 +105,9 @@ def _flight_frames(params: Params, result, H0, tau, opts: DropOptions):
 def _track_residuals(z, args):
     arrays, statics, opts, bounces, driven = args
     natural = _natural(z, arrays.upper)
-
-    def pick(entry, base):
-        return jnp.where(entry >= 0, natural[jnp.maximum(entry, 0)], base)
-
-    # fields no entry drives stay constants: the simulator's Jacobian skips them
-    # (`problem._point_fields`)
-    fields = {
-        name: pick(arrays.entry_of[f], arrays.base[f]) if name in driven else arrays.base[f]
-        for f, name in enumerate(FIELDS)
-    }
-    params = Params(**fields, **statics)
-    H0 = pick(arrays.nuisance_entry[0], arrays.nuisance_base[0])
-    t0 = pick(arrays.nuisance_entry[1], arrays.nuisance_base[1])
+    params = Params(**field_values(natural, arrays.entry_of, arrays.base, driven), **statics)
+    H0 = pick(arrays.nuisance_entry[0], natural, arrays.nuisance_base[0])
+    t0 = pick(arrays.nuisance_entry[1], natural, arrays.nuisance_base[1])
     result = drop_program(params, H0, bounces, opts)
     model, flown = _flight_frames(params, result, H0, arrays.t - t0, opts)
     # a failed simulation at this trial point: NaN residuals, so the step is rejected
@@ -127,7 +117,7 @@ def _track_residuals(z, args):
 
 
 @dataclasses.dataclass(eq=False)  # hashable by identity: a FitResult holds it as static
-class _TrackProblem(AbstractFitProblem):
+class _TrackProblem(AbstractOneSetProblem):
     """A trajectory fit in host terms (the interface `FitResult` and `_finish` use)."""
 
     track: Track
@@ -144,9 +134,7 @@ class _TrackProblem(AbstractFitProblem):
         "capture the grain before the record's flights): start nearer the data"
     )
 
-    @property
-    def sets(self) -> tuple[str, ...]:
-        return ("trajectory",)
+    set_name = "trajectory"
 
     @property
     def data(self) -> dict:
@@ -155,15 +143,6 @@ class _TrackProblem(AbstractFitProblem):
     @property
     def entry_field(self) -> tuple[str, ...]:
         return self.names
-
-    @property
-    def entry_sets(self) -> tuple[tuple[str, ...], ...]:
-        return tuple(self.sets for _ in self.names)
-
-    @property
-    def statics(self) -> dict:
-        p = self.params["trajectory"]
-        return {name: getattr(p, name) for name in STATIC_OPTIONS}
 
     def num_points(self) -> int:
         return len(self.track)
@@ -226,9 +205,6 @@ class _TrackProblem(AbstractFitProblem):
 
     def model_values(self, data_residuals):
         return data_residuals * self.track.sigma + np.asarray(self.track.s)
-
-    def model_note(self, model) -> str:
-        return ""
 
     def fitted(self, best, model):
         changes = {n: float(v) for n, v in zip(self.names, best) if n in FIELD_RANGES}
