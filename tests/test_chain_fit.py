@@ -3,10 +3,12 @@
 Held to: the return map iterated (`return_map`, another compiled program); finite
 differences of `drop` for the chain's Jacobian; the rule without sigma; the pairwise fit on
 the same SYNTHETIC drops, over noise seeds, where the chain's +-1 sigma intervals cover the
-truth ~68 % of the time and the pairwise fit's errors are optimistic; the design's predicted
+truth ~68 % of the time and the pairwise fit's errors are optimistic (for the paper's bead;
+for long chains they are pessimistic, which the printed study shows); the design's predicted
 errors against the scatter of those fits; the camera's apex error against `apex_energies`.
 
-`python tests/test_chain_fit.py` prints the coverage study the closing note quotes.
+`python tests/test_chain_fit.py` prints the coverage study docs/model.md quotes, for the paper's
+bead and for a livelier one with long chains (about 5 minutes).
 """
 
 import math
@@ -25,10 +27,16 @@ START = TRUTH.replace(eps=0.8, Vt=0.22)
 FREE = ("eps", "Vt")
 
 
-def true_drops() -> dict[str, np.ndarray]:
+# a second bead for the study only (`python tests/test_chain_fit.py`): a stiffer bounce
+# (eps 0.95) with a small bridge, 9 apexes per drop, where the pairwise fit's missing
+# variance factor 1 + eps^4 is larger
+LIVELY = dict(truth=TRUTH.replace(eps=0.95, Vt=0.02), start=TRUTH.replace(eps=0.93, Vt=0.018))
+
+
+def true_drops(truth=TRUTH) -> dict[str, np.ndarray]:
     out = {}
     for h in HEIGHTS:
-        E = np.asarray(im.drop(TRUTH, h, 8).E)
+        E = np.asarray(im.drop(truth, h, 8).E)
         out[f"H={h:g}"] = E[E > 0]
     return out
 
@@ -50,22 +58,22 @@ def pairs(drops: dict[str, im.ApexSequence]) -> im.ReturnMap:
     return im.ReturnMap(E_n, E_next, np.full(E_n.size, SIGMA), comment=comment)
 
 
-def coverage_study(seeds: int) -> dict:
+def coverage_study(seeds: int, truth=TRUTH, start=START) -> dict:
     """Chain and pairwise fits of the same SYNTHETIC drops over `seeds` noise seeds: the
     estimates, their reported errors and z = (estimate - truth) / error, by fit."""
-    drops = true_drops()
+    drops = true_drops(truth)
     out = {fit: {"value": [], "stderr": []} for fit in ("chain", "pairwise")}
     for seed in range(seeds):
         data = noisy(drops, seed)
-        chain = im.fit_apex_chain(data, START, FREE)
-        pairwise = im.fit_return_map(pairs(data), START, FREE, profiles=())
+        chain = im.fit_apex_chain(data, start, FREE)
+        pairwise = im.fit_return_map(pairs(data), start, FREE, profiles=())
         for fit, result in (("chain", chain), ("pairwise", pairwise)):
             out[fit]["value"].append([result.values[n] for n in FREE])
             out[fit]["stderr"].append([result.stderr[n] for n in FREE])
-    truth = np.array([float(getattr(TRUTH, n)) for n in FREE])
+    true = np.array([float(getattr(truth, n)) for n in FREE])
     for fit in out.values():
         fit["value"], fit["stderr"] = np.array(fit["value"]), np.array(fit["stderr"])
-        fit["z"] = (fit["value"] - truth) / fit["stderr"]
+        fit["z"] = (fit["value"] - true) / fit["stderr"]
         fit["coverage"] = np.mean(np.abs(fit["z"]) < 1, axis=0)
         fit["scatter"] = fit["value"].std(axis=0, ddof=1)
         fit["reported"] = fit["stderr"].mean(axis=0)
@@ -226,12 +234,16 @@ def test_bad_experiments_are_refused():
 
 
 if __name__ == "__main__":
-    result = coverage_study(SEEDS)
-    print(f"SYNTHETIC drops {HEIGHTS} m, {SIGMA:g} J per apex, {SEEDS} seeds; free {FREE}")
-    for fit, r in result.items():
-        for i, name in enumerate(FREE):
-            print(
-                f"{fit:9s} {name:4s} coverage {r['coverage'][i]:.3f}  mean z "
-                f"{r['z'][:, i].mean():+.3f}  scatter {r['scatter'][i]:.3g}  reported "
-                f"{r['reported'][i]:.3g}  scatter/reported {r['scatter'][i] / r['reported'][i]:.3f}"
-            )
+    for label, bead in (("the paper's bead, Params()", {}), ("eps 0.95, Vt 0.02", LIVELY)):
+        result = coverage_study(SEEDS, **bead)
+        lengths = [E.size for E in true_drops(bead.get("truth", TRUTH)).values()]
+        print(f"SYNTHETIC drops of {label} from {HEIGHTS} m ({lengths} apexes), {SIGMA:g} J")
+        print(f"per apex, {SEEDS} noise seeds; free {FREE}")
+        for fit, r in result.items():
+            for i, name in enumerate(FREE):
+                print(
+                    f"  {fit:9s} {name:4s} coverage {r['coverage'][i]:.3f}  mean z "
+                    f"{r['z'][:, i].mean():+.3f}  scatter {r['scatter'][i]:.3g}  reported "
+                    f"{r['reported'][i]:.3g}  scatter/reported "
+                    f"{r['scatter'][i] / r['reported'][i]:.3f}"
+                )
