@@ -206,6 +206,23 @@ def test_designs_rank_which_liquid_pins_delta():
     assert "delta" in ranked[1].describe()
 
 
+def test_designs_say_which_camera_sees_the_bridges_time():
+    """The finite-time bridge (bridge="dynamic", tau_b = 3.3e-4 s), eps, Vt and tau_b free:
+    return maps at 5 nJ do not identify tau_b (its predicted error 5.7 times itself), the
+    paper's camera (491.3 frames/s, 10 um) gives it to 26 %, a 2000 frames/s camera with 5 um
+    to 6 %: the ranking puts the better camera first."""
+    bead = TRUTH.replace(bridge="dynamic", tau_b=3.3e-4)
+    experiments = {
+        "5 nJ": im.Experiment(bead, HEIGHTS, sigma_E=SIGMA),
+        "491 fps": im.Experiment(bead, HEIGHTS, fps=491.3, noise=10e-6),
+        "2000 fps": im.Experiment(bead, HEIGHTS, fps=2000.0, noise=5e-6),
+    }
+    ranked = im.design(experiments, ("eps", "Vt", "tau_b"), rank_by="tau_b")
+    assert [r.name for r in ranked] == ["2000 fps", "491 fps", "5 nJ"]
+    error = {r.name: r.relative["tau_b"] for r in ranked}
+    assert error["5 nJ"] > 2 and 0.15 < error["491 fps"] < 0.4 and error["2000 fps"] < 0.1
+
+
 @pytest.mark.parametrize(
     "drops, message",
     [
