@@ -8,7 +8,8 @@ for long chains they are pessimistic, which the printed study shows); the design
 errors against the scatter of those fits; the camera's apex error against `apex_energies`.
 
 `python tests/test_chain_fit.py` prints the coverage study docs/model.md quotes, for the paper's
-bead and for a livelier one with long chains (about 5 minutes).
+bead and for a livelier one with long chains (about 5 minutes); `--design` prints the
+finite-time bridge's designs.
 """
 
 import math
@@ -206,18 +207,23 @@ def test_designs_rank_which_liquid_pins_delta():
     assert "delta" in ranked[1].describe()
 
 
-def test_designs_say_which_camera_sees_the_bridges_time():
-    """The finite-time bridge (bridge="dynamic", tau_b = 3.3e-4 s), eps, Vt and tau_b free:
-    return maps at 5 nJ do not identify tau_b (its predicted error 5.7 times itself), the
-    paper's camera (491.3 frames/s, 10 um) gives it to 26 %, a 2000 frames/s camera with 5 um
-    to 6 %: the ranking puts the better camera first."""
+def bridge_time_designs() -> list:
+    """Three designs for the finite-time bridge (tau_b = 3.3e-4 s), ranked by tau_b."""
     bead = TRUTH.replace(bridge="dynamic", tau_b=3.3e-4)
     experiments = {
         "5 nJ": im.Experiment(bead, HEIGHTS, sigma_E=SIGMA),
         "491 fps": im.Experiment(bead, HEIGHTS, fps=491.3, noise=10e-6),
         "2000 fps": im.Experiment(bead, HEIGHTS, fps=2000.0, noise=5e-6),
     }
-    ranked = im.design(experiments, ("eps", "Vt", "tau_b"), rank_by="tau_b")
+    return im.design(experiments, ("eps", "Vt", "tau_b"), rank_by="tau_b")
+
+
+def test_designs_say_which_camera_sees_the_bridges_time():
+    """The finite-time bridge (bridge="dynamic", tau_b = 3.3e-4 s), eps, Vt and tau_b free:
+    return maps at 5 nJ do not identify tau_b (its predicted error 5.7 times itself), the
+    paper's camera (491.3 frames/s, 10 um) gives it to 26 %, a 2000 frames/s camera with 5 um
+    to 6 %: the ranking puts the better camera first."""
+    ranked = bridge_time_designs()
     assert [r.name for r in ranked] == ["2000 fps", "491 fps", "5 nJ"]
     error = {r.name: r.relative["tau_b"] for r in ranked}
     assert error["5 nJ"] > 2 and 0.15 < error["491 fps"] < 0.4 and error["2000 fps"] < 0.1
@@ -250,7 +256,7 @@ def test_bad_experiments_are_refused():
         im.design(im.Experiment(TRUTH, HEIGHTS, sigma_E=SIGMA), FREE, rank_by="delta")
 
 
-if __name__ == "__main__":
+def print_coverage_study():
     for label, bead in (("the paper's bead, Params()", {}), ("eps 0.95, Vt 0.02", LIVELY)):
         result = coverage_study(SEEDS, **bead)
         lengths = [E.size for E in true_drops(bead.get("truth", TRUTH)).values()]
@@ -264,3 +270,13 @@ if __name__ == "__main__":
                     f"{r['reported'][i]:.3g}  scatter/reported "
                     f"{r['scatter'][i] / r['reported'][i]:.3f}"
                 )
+
+
+if __name__ == "__main__":
+    import sys
+
+    if "--design" in sys.argv:  # the design figures docs/model.md quotes
+        for result in bridge_time_designs():
+            print(result.describe())
+    else:
+        print_coverage_study()

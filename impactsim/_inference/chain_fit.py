@@ -29,7 +29,7 @@ from .._experiment.drop import DropOptions, check_drop_params, check_options, dr
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
-from .coordinates import FIELDS, _as_prior, _natural, _upper, field_values, pick
+from .coordinates import FIELDS, _natural, _upper, field_values, free_fields, pick, priors_on
 from .fit_problem import ENTRY_BUCKET, AbstractOneSetProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
@@ -221,9 +221,14 @@ class _ChainProblem(AbstractOneSetProblem):
         )
         return arrays, free
 
-    def solve(self, z0, held=None):
+    def _residual_args(self, held=None) -> tuple:
+        """`_chain_residuals`' arguments: the arrays, then what the program is compiled for."""
         arrays, _ = self.arrays(held)
-        args = (arrays, self.statics, self.opts, self.bounces, driven_fields(self.entry_field))
+        return arrays, self.statics, self.opts, self.bounces, driven_fields(self.entry_field)
+
+    def solve(self, z0, held=None):
+        args = self._residual_args(held)
+        arrays = args[0]
         floor = residual_noise(self.opts.solver.rtol, arrays.E, arrays.weight)
         tol = jnp.asarray(max(self.tol, floor), jnp.float64)
         return _solve(_chain_residuals, jnp.asarray(z0), args, tol, self.max_steps)
@@ -231,9 +236,7 @@ class _ChainProblem(AbstractOneSetProblem):
     def jacobian(self, z) -> np.ndarray:
         """d residuals / dz of the measured energies at `z` (a row per energy, a column per
         free entry): the Fisher information of the chain, without a solve (`design`)."""
-        arrays, _ = self.arrays()
-        args = (arrays, self.statics, self.opts, self.bounces, driven_fields(self.entry_field))
-        J = np.asarray(_jacobian_jit(jnp.asarray(z), args))
+        J = np.asarray(_jacobian_jit(jnp.asarray(z), self._residual_args()))
         return J[: self.num_points(), : len(self.names)]
 
     def model_values(self, data_residuals):
@@ -315,10 +318,7 @@ def chain_problem(
     if not isinstance(params, Params):
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
     check_drop_params(params)
-    free = (free,) if isinstance(free, str) else tuple(free)
-    for name in free:
-        if name not in FIELD_RANGES:
-            raise ValueError(f"unknown parameter {name!r} in free; known: {list(FIELDS)}")
+    free = free_fields(free)
     drops = _as_drops(drops)
     firsts = tuple(first_apex_label(name) for name in drops)
     names = free + firsts
@@ -328,10 +328,7 @@ def chain_problem(
             f"{n} apex energies cannot fix {len(names)} free parameters ({len(free)} fields "
             f"and one first apex per drop)"
         )
-    prior_by_name = {key: _as_prior(v) for key, v in (priors or {}).items()}
-    unknown = set(prior_by_name) - set(names)
-    if unknown:
-        raise ValueError(f"prior on {sorted(unknown)}, which are not free ({names})")
+    prior_by_name = priors_on(priors, names)
     absolute = next(iter(drops.values())).sigma is not None
     scale = float(np.mean(np.concatenate([d.E for d in drops.values()])))
     creep = "h_film" in free or may_creep(params)

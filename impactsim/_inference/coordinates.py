@@ -111,6 +111,24 @@ class Prior:
             )
 
 
+def free_fields(free) -> tuple[str, ...]:
+    """`free` (a field name or several) as a tuple, each a float field of `Params`."""
+    free = (free,) if isinstance(free, str) else tuple(free)
+    for name in free:
+        if name not in FIELD_RANGES:
+            raise ValueError(f"unknown parameter {name!r} in free; known: {list(FIELDS)}")
+    return free
+
+
+def priors_on(priors, names: tuple[str, ...]) -> dict[str, Prior]:
+    """Gaussian priors by entry label, each on one of the free entries `names`."""
+    by_name = {key: _as_prior(v) for key, v in (priors or {}).items()}
+    unknown = set(by_name) - set(names)
+    if unknown:
+        raise ValueError(f"prior on {sorted(unknown)}, which are not free ({names})")
+    return by_name
+
+
 def _as_prior(value) -> Prior:
     if isinstance(value, Prior):
         return value

@@ -22,9 +22,9 @@ from jaxtyping import Array, Float, Int
 from .._experiment.drop import DropOptions, bounce_from_energy, check_drop_params, check_options
 from .._experiment.returnmap import ReturnMap
 from .._model.machine import may_creep
-from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
+from .._model.params import STATIC_OPTIONS, Params
 from .._solver.autodiff import batch_jvp
-from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper
+from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper, free_fields
 from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
 from .least_squares import LOSSES, _Solution, _solve, residual_noise, robust_residuals
 
@@ -290,12 +290,9 @@ def _build_problem(data, params, free, shared, priors, solver, tol, fit_steps) -
                 f"data set {s!r}: E_n[{i}] lies at or below where impacts start "
                 "(m g h_film, or m g h_b with the dynamic bridge)"
             )
-    free = (free,) if isinstance(free, str) else tuple(free)
+    free = free_fields(free)
     if not free:
         raise ValueError("nothing to fit: free is empty")
-    for name in free:
-        if name not in FIELD_RANGES:
-            raise ValueError(f"unknown parameter {name!r} in free; known: {list(FIELDS)}")
     if len(set(free)) != len(free):
         raise ValueError(f"free lists a parameter twice: {free}")
     shared = tuple(free) if shared is None else tuple(shared)

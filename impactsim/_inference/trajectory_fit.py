@@ -32,7 +32,7 @@ from .._experiment.tracking import check_record, fit_flights, noise_estimate
 from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
-from .coordinates import FIELDS, _as_prior, _natural, _upper, field_values, pick
+from .coordinates import FIELDS, _natural, _upper, field_values, free_fields, pick, priors_on
 from .fit_problem import ENTRY_BUCKET, AbstractOneSetProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
@@ -254,10 +254,7 @@ def fit_trajectory(
         raise TypeError(f"params must be impactsim.Params, got {type(params).__name__}")
     check_drop_params(params)
     t, s = check_record(t, s, 8)
-    free = (free,) if isinstance(free, str) else tuple(free)
-    for name in free:
-        if name not in FIELD_RANGES:
-            raise ValueError(f"unknown parameter {name!r} in free; known: {list(FIELDS)}")
+    free = free_fields(free)
     sigma = noise_estimate(s, params) if sigma is None else float(sigma)
     if not (math.isfinite(sigma) and sigma > 0):
         raise ValueError(f"the tracking noise sigma = {sigma!r} m must be > 0 (give sigma=)")
@@ -271,10 +268,7 @@ def fit_trajectory(
     cut = float(cut)
     used = s > cut
     names = free + (NUISANCE if fit_release else ())
-    prior_by_name = {key: _as_prior(v) for key, v in (priors or {}).items()}
-    unknown = set(prior_by_name) - set(names)
-    if unknown:
-        raise ValueError(f"prior on {sorted(unknown)}, which are not free ({names})")
+    prior_by_name = priors_on(priors, names)
     if int(used.sum()) <= len(names):
         raise ValueError(f"only {int(used.sum())} frames above the bridge range")
     creep = "h_film" in free or may_creep(params)
