@@ -149,6 +149,40 @@ def test_creep_agrees_with_radau(fields, v_in, run_impact):
     assert int(r.num_steps) < 300  # the explicit integrator needed > 16384
 
 
+# Two grains caught in their creeping film, from the seeded draw of
+# `benchmarks/bench_random_params.py` (sets 2114 and 855 of seed 0, rounded): the speed
+# decays exponentially to its floor, so t_end is only as exact as the speed relative to the
+# floor (with the speed's absolute tolerance atol, they ended 1.7e-6 and 3.8e-6 off).
+CAPTURED_CREEPS = [
+    (
+        dict(
+            R=1.7e-05, rho=3750.0, E_star=1.51e11, eps=0.147, gamma=0.252, theta=0.134,
+            Vt=0.000835, eta=0.509, delta=1.85e-07, h_film=5.57e-05,
+        ),
+        18.8,
+    ),
+    (
+        dict(
+            R=1e-05, rho=1340.0, E_star=2.15e9, eps=0.209, gamma=0.00947, theta=0.718,
+            Vt=0.122, eta=0.931, delta=8.3e-08, h_film=6.22e-06,
+        ),
+        2.58,
+    ),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("fields, v_in", CAPTURED_CREEPS)
+def test_a_capture_in_a_creeping_film_ends_on_time(fields, v_in, run_impact):
+    params = im.Params(**fields)
+    assert float(creep_stiffness(Coefficients.from_params(params), V_FLOOR * v_in)) > 1e3
+    r = run_impact(params, v_in)
+    # the reference at 1e-12: at the model's tolerance its capture times are the less exact
+    ref = impact_reference(params, v_in, rtol=1e-12, atol=1e-12, method="Radau")
+    assert bool(r.stuck) and ref["stuck"]
+    assert float(r.loss_dry) == 0.0 == ref["loss_dry"]  # caught in the film, never touching
+    assert float(r.t_end) == pytest.approx(ref["t_end"], rel=1e-6)
+
+
 def test_creep_derivative_matches_finite_differences():
     fields, v_in = CREEPS[1]
 

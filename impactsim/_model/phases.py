@@ -67,6 +67,14 @@ def booked(phases) -> tuple:
 
 _TIME, _FUSED = TimeClock(), FusedDopri8()  # the defaults: time itself, the fused Dopri8
 
+# A creeping grain caught in its film stops where its speed, decaying exponentially, meets
+# the floor (1e-6 v_in): with the speed's absolute tolerance atol (1e-10 v_in), the speed
+# there was known to 1e-4 of itself and t_end to a few 1e-6 (32 of 2000 film cases of
+# `benchmarks/bench_random_params.py --reference 2000` over 1e-6, up to 5e-6). At atol
+# times 1e4 floors (1e-12 v_in) none is over 1e-6 (the largest 2.8e-7), for 16 % more
+# steps in the creep (mean 75 -> 87, max 183 -> 195); at 1 floor, 106 and 1888 steps.
+_FLOOR_RESOLUTION = 1e4
+
 
 class Phase(eqx.Module):
     """One phase: its force law and its events (condition, direction) in priority order.
@@ -74,6 +82,10 @@ class Phase(eqx.Module):
     `direction`: True fires on an up-crossing through zero, False on a down-crossing.
     `clock`: the independent variable the phase is integrated in (an `AbstractClock`).
     `h0`: the first trial step, in that variable.
+    `speed_tolerance_at_floor`: the speed's absolute tolerance is `atol` times
+    `_FLOOR_RESOLUTION` floors (over V), not `atol` itself: for a phase that can end where
+    the speed decays exponentially to its floor, whose time is only as exact as the speed
+    relative to the floor.
     """
 
     name: str = eqx.field(static=True)
@@ -82,6 +94,7 @@ class Phase(eqx.Module):
     directions: tuple[bool, ...] = eqx.field(static=True)
     clock: AbstractClock = eqx.field(static=True, default=_TIME)
     h0: float = eqx.field(static=True, default=1e-3)
+    speed_tolerance_at_floor: bool = eqx.field(static=True, default=False)
 
 
 def scaled_field(law, clock: AbstractClock = _TIME):
@@ -153,6 +166,8 @@ def run_phase(
     field = scaled_field(phase.law, phase.clock)
     conditions = [_scaled_condition(c) for c in phase.conditions]
     args = (coef, scales, v_floor)
+    if phase.speed_tolerance_at_floor:
+        atol = atol * jnp.ones_like(y0).at[1].set(jnp.minimum(1.0, _FLOOR_RESOLUTION * v_floor / V))
     t, y, fired, steps, result = integrator.integrate(
         field,
         y0,
@@ -230,6 +245,7 @@ APPROACH_CREEP = Phase(
     (gap, downward_speed_above_floor),
     (False, False),
     h0=1e-3,
+    speed_tolerance_at_floor=True,
 )
 CONTACT_CLAMPED = Phase(
     "contact",

@@ -50,7 +50,7 @@ def integrate_to_event(
     skip: Bool[ArrayLike, ""],
     *,
     rtol: float,
-    atol: float,
+    atol: float | Float[Array, " n"],
     max_steps: int,
     h0: float = 1e-3,
     t_max: float = 1e6,
@@ -65,7 +65,8 @@ def integrate_to_event(
     - `conditions`, `directions`: event functions `cond(y, args)` in priority order, and
       whether each fires on an up-crossing (True) or a down-crossing (False).
     - `skip`: end before the first step (a masked batch member).
-    - `rtol`, `atol`: tolerances of the RMS error norm; `max_steps`: accepted plus
+    - `rtol`, `atol`: tolerances of the RMS error norm (`atol` one for every component,
+      or one per component); `max_steps`: accepted plus
       rejected steps allowed; `h0`: first trial step; `t_max`: time budget.
     - `looped`: the stages of every step in a `fori_loop` (see `rk_stages`): a much smaller
       program, for integrations whose run time does not matter (one scalar problem).

@@ -141,7 +141,7 @@ def integrate_to_event_stiff(
     skip: Bool[ArrayLike, ""],
     *,
     rtol: float,
-    atol: float,
+    atol: float | Float[Array, " n"],
     max_steps: int,
     h0: float = 1e-3,
     t_max: float = 1e6,
