@@ -11,7 +11,8 @@ The ranges (log-uniform unless stated): R 10 um-10 mm, rho 500-20000 kg/m^3, E_s
 1e-4-2, eta 1e-4-1 Pa s, delta 1 nm-100 um, h_film 0 (half) or 0.1-100 um, v_in 1 mm/s-20 m/s.
 
     python benchmarks/bench_random_params.py [--n 10000] [--seed 0]
-        [--reference 200 [--reference-limit 600]] [--stiff-cost] [--gradients 500]
+        [--reference 200 [--reference-limit 600]] [--accuracy 2000] [--stiff-cost]
+        [--gradients 500]
         [--geometry sphere-plate|sphere-sphere] [--stokes [PNG]]
 
 `--reference K`: K of the film cases against scipy's Radau (a stiff method, for the approach
@@ -20,8 +21,10 @@ tighter than the model's (at the same tolerance the reference's capture times we
 exact: 1.8e-5 off, against 1e-8 for the model's), one process per core, each case printed
 as it ends (`--reference-limit`: seconds a case may take). `--stiff-cost`: a batch of 10^4
 impacts without a film, timed beside the same batch with 1 % of it replaced by creeping
-grains (medians of 3). `--gradients K`: the derivative of every output along one
-direction that moves every field and v_in at once (forward mode), for K sets, all finite?
+grains (medians of 3). `--accuracy K`: K film cases against the model itself at
+rtol = atol = 1e-13 (the solver's own error at the default tolerance). `--gradients K`:
+the derivative of every output along one direction that moves every field and v_in at
+once (forward mode), for K sets, all finite?
 `--stokes [PNG]`: eps_wet against the Stokes number 0.1-10^4 through a film in one batch
 (and its plot).
 """
@@ -72,6 +75,7 @@ def run_batch(
     chunk: int = 2000,
     geometry: str = "sphere-plate",
     directional: bool = False,
+    tol: float | None = None,
 ) -> dict:
     """Every set through one vmapped program: a dict of numpy arrays (outputs, code, creep);
     `directional`: also `d_<output>`, each output's derivative along `DIRECTION` (d ln p
@@ -87,7 +91,7 @@ def run_batch(
 
     def one(f, v):
         params = im.Params(geometry=geometry, **f)
-        out = im.impact(params, v, throw=False)
+        out = im.impact(params, v, throw=False, rtol=tol, atol=tol)
         creeping = creeps(Coefficients.from_params(params), params.h_film, V_FLOOR * v)
         values = {k: getattr(out, k) for k in OUTPUTS + ("E_in", "num_steps", "stuck")}
         return dict(values, code=code_of(out.result), creeps=creeping)
@@ -295,6 +299,23 @@ def stiff_cost(rounds: int = 3) -> None:
     )
 
 
+def accuracy(fields, speeds, out, k: int, tol: float = 1e-13) -> None:
+    """The first k film cases against the model itself at rtol = atol = `tol`: the
+    solver's own error at the default tolerance, over the largest energy term."""
+    film = np.where(fields["h_film"] > 0)[0][:k]
+    tight = run_batch({f: fields[f][film] for f in FIELDS}, speeds[film], tol=tol)
+    energies = [key for key in OUTPUTS if key == "E_out" or key.startswith("loss_")]
+    largest = np.max([np.abs(tight[key]) for key in ["E_in", *energies]], axis=0)
+    error = np.max([np.abs(out[key][film] - tight[key]) / largest for key in energies], axis=0)
+    creeping = tight["creeps"].astype(bool)
+    print(
+        f"{len(film)} film cases against the model at rtol = atol = {tol:g}: energies over "
+        "their largest term, median / 99th percentile / max "
+        + " / ".join(f"{x:.1e}" for x in np.percentile(error, [50, 99, 100]))
+        + f"; over 1e-9: {np.sum(error > 1e-9)} ({np.sum(error[creeping] > 1e-9)} creeping)"
+    )
+
+
 def gradients(fields, speeds, k: int) -> None:
     """The first `k` sets again, each output with its derivative along `DIRECTION`: a NaN
     or inf in any derivative by any field or v_in shows up there."""
@@ -371,6 +392,7 @@ def main() -> None:
     parser.add_argument("--reference-limit", type=int, default=600, metavar="SECONDS")
     parser.add_argument("--stiff-cost", action="store_true")
     parser.add_argument("--gradients", type=int, default=0, metavar="K")
+    parser.add_argument("--accuracy", type=int, default=0, metavar="K")
     parser.add_argument("--stokes", nargs="?", const="", default=None, metavar="PNG")
     parser.add_argument(
         "--geometry", default="sphere-plate", choices=("sphere-plate", "sphere-sphere")
@@ -383,6 +405,8 @@ def main() -> None:
     report(fields, out, time.perf_counter() - start, args.seed)
     if args.reference:
         compare_with_radau(fields, speeds, out, args.reference, args.reference_limit)
+    if args.accuracy:
+        accuracy(fields, speeds, out, args.accuracy)
     if args.gradients:
         gradients(fields, speeds, args.gradients)
     if args.stiff_cost:
