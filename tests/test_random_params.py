@@ -77,8 +77,8 @@ def test_derivatives_are_finite_over_the_draw(drawn):
     differs relatively, as the ledger does), speeds to that of v_in: 1e-9 on the explicit
     integrator (1.4e-10 measured), 1e-5 where the approach creeps (2.4e-7). t_end to 1e-5
     of itself everywhere: a capture's instant is resolved to ~1e-6 of its settling or of
-    its creep (measured between the two programs: 1.7e-8 and 2.1e-6; 1.5e-6 against
-    scipy)."""
+    its creep (measured between the two programs: 1.7e-8 and 8.7e-7; against scipy at
+    most 2.8e-7, `python benchmarks/bench_random_params.py --reference 2000`)."""
     fields, forward = drawn
     _, speeds = draw(10_000, seed=12)
     out = run_batch(fields, speeds, chunk=2000, directional=True)
