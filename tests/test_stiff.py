@@ -153,22 +153,15 @@ def test_creep_agrees_with_radau(fields, v_in, run_impact):
 # `benchmarks/bench_random_params.py` (sets 2114 and 855 of seed 0, rounded): the speed
 # decays exponentially to its floor, so t_end is only as exact as the speed relative to the
 # floor (with the speed's absolute tolerance atol, they ended 1.7e-6 and 3.8e-6 off).
+_CAPTURED = dict(  # field: (set 2114, set 855)
+    R=(1.7e-05, 1e-05), rho=(3750.0, 1340.0), E_star=(1.51e11, 2.15e9), eps=(0.147, 0.209),
+    gamma=(0.252, 0.00947), theta=(0.134, 0.718), Vt=(0.000835, 0.122), eta=(0.509, 0.931),
+    delta=(1.85e-07, 8.3e-08), h_film=(5.57e-05, 6.22e-06),
+)  # fmt: skip
 CAPTURED_CREEPS = [
-    (
-        dict(
-            R=1.7e-05, rho=3750.0, E_star=1.51e11, eps=0.147, gamma=0.252, theta=0.134,
-            Vt=0.000835, eta=0.509, delta=1.85e-07, h_film=5.57e-05,
-        ),
-        18.8,
-    ),
-    (
-        dict(
-            R=1e-05, rho=1340.0, E_star=2.15e9, eps=0.209, gamma=0.00947, theta=0.718,
-            Vt=0.122, eta=0.931, delta=8.3e-08, h_film=6.22e-06,
-        ),
-        2.58,
-    ),
-]  # fmt: skip
+    ({name: pair[i] for name, pair in _CAPTURED.items()}, v_in)
+    for i, v_in in enumerate((18.8, 2.58))
+]
 
 
 @pytest.mark.parametrize("fields, v_in", CAPTURED_CREEPS)
