@@ -98,11 +98,8 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     fired = jnp.arange(3) == st.index
     # the conditions read the gap and the speed only: the interpolant keeps those two
     firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
-    on_event = st.h == 0  # `_creep_through_film` ended it on its event (no step has h = 0)
-    fraction, index, y_event = event_in_step(*firing_step, hit & ~on_event, components=(0, 1))
-    index = jnp.where(on_event, st.index, index)
-    y_event = jnp.where(on_event, st.y, y_event)
-    t_event = st.t + jnp.where(on_event, 0.0, fraction) * h
+    fraction, index, y_event = event_in_step(*firing_step, hit, components=(0, 1))
+    t_event = st.t + fraction * h
     located = dataclasses.replace(
         state, stepper=dataclasses.replace(st, index=index.astype(jnp.int32))
     )

@@ -15,7 +15,7 @@ from .._solver.batching import run_on_active
 from .._solver.event_integrators import ExtrapolatedEuler
 from .clocks import Scales
 from .machine_field import DONE
-from .machine_state import _Problem, _State
+from .machine_state import _end_phase, _Problem, _State
 from .params import Params
 from .phases import APPROACH_CREEP, run_phase
 
@@ -54,8 +54,8 @@ _BATCH_TRACERS = _tracer_types("jax._src.interpreters.batching", ("BatchTracer",
 
 def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) -> _State:
     """The approach of the members that creep through their film (`phases.creeps`), by
-    the stiff integrator in a loop of its own, before the
-    machine's: booked as the machine books its approach, then on to contact (or caught).
+    the stiff integrator in a loop of its own, before the machine's: booked as the machine
+    books its approach (`machine_state._end_phase`), then on to contact (or caught).
 
     Its own loop, not a step type of the machine's: under `vmap` every member would pay for
     a step that one of them needs; and under `vmap` it runs on the creeping members only,
@@ -74,26 +74,26 @@ def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) 
     # under `vmap`, on the creeping members alone (`batching.run_on_active`)
     end = run_on_active(creep, creeping, (film, v_in, coef, problem.v_floor))
     elapsed = end.duration * v_in / film  # the machine's approach carries its time in y[6]
+    scales = Scales.of(film, v_in, coef.ms)
     y = jnp.concatenate(
-        [
-            jnp.stack([end.s / film, end.v / v_in]),
-            end.losses / Scales.of(film, v_in, coef.ms).E,
-            elapsed[None],
-        ]
+        [jnp.stack([end.s / film, end.v / v_in]), end.losses / scales.E, elapsed[None]]
     )
     failed = end.result != RESULTS.successful
-    # On its event: the machine's first round books it (`_locate_and_end`, h = 0 says the
-    # state is on the event), so that the program holds the booking once, not twice.
+    # Booked here, not in the machine's first round: a member booked there would sit that
+    # round out and start its contact a round behind the others, which under `vmap` costs
+    # the whole batch a round (1 % creeping members: ~2.0x a film-free batch).
     on_event = dataclasses.replace(
         state.stepper,
         y=y,
         t=elapsed,
-        h=jnp.zeros_like(elapsed),
-        located=~failed,
-        index=jnp.where(end.fired[1], 1, 0).astype(jnp.int32),
+        index=jnp.where(end.fired[1], 1, 0).astype(jnp.int32),  # caught in the film
         steps_total=state.stepper.steps_total + end.num_steps,
-        phase=jnp.where(failed, DONE, state.stepper.phase),
-        result=RESULTS.where(failed, end.result, state.stepper.result),
     )
-    ended = dataclasses.replace(state, stepper=on_event)
+    ended = _end_phase(dataclasses.replace(state, stepper=on_event), y, elapsed, scales, problem)
+    stepper = dataclasses.replace(
+        ended.stepper,
+        phase=jnp.where(failed, DONE, ended.stepper.phase),
+        result=RESULTS.where(failed, end.result, ended.stepper.result),
+    )
+    ended = dataclasses.replace(ended, stepper=stepper)
     return jax.tree.map(lambda a, b: jnp.where(creeping, a, b), ended, state)
