@@ -12,7 +12,9 @@ XLA options it gives its own programs (`impactsim.compiler_options()`, where it 
 `--program`: Params closed over (`forward`, the default), every float field an input
 (`traced`: a sweep over parameters, a fit), or with d v_out / d (eps, Vt, delta) (`jac3`).
 The compiled program's size (lines of optimized HLO) is a load-free figure beside the
-compile time.
+compile time, and so is one step's work: the instructions of the step loop (the largest
+while loop with none inside it: the machine's lockstep loop of Dopri8 steps), counted
+inside the fusions it runs, each of which is a pass over the batch.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -57,13 +60,42 @@ out = run(x, v)
 out = out[0] if program == "jac3" else out
 print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).tolist()[:50],
                       steps=float(np.mean(out.num_steps)), path=im.__file__,
-                      lines=run.as_text().count("\n"))), flush=True)
+                      lines=run.as_text().count("\n"), hlo=run.as_text())), flush=True)
 for line in sys.stdin:
     t, c = time.perf_counter(), time.process_time()
     jax.block_until_ready(run(x, v))
     dt, dc = time.perf_counter() - t, time.process_time() - c  # CPU time of all threads
     print(json.dumps(dict(us=dt / n * 1e6, cpu_us=dc / n * 1e6)), flush=True)
 """
+
+
+def step_loop_instructions(hlo: str) -> int:
+    """Instructions in the largest while-loop body of optimized HLO text `hlo` that holds
+    no loop itself, those of the computations it calls (fusions) included."""
+    bodies, current = {}, None
+    for line in hlo.splitlines():
+        head = re.match(r"^(?:ENTRY )?(%[\w.\-]+) ", line)
+        if head and line.rstrip().endswith("{"):
+            current = bodies.setdefault(head.group(1), [])
+        elif line.startswith("}"):
+            current = None
+        elif current is not None:
+            current.append(line)
+
+    def walk(name):  # (instructions, holds a loop), through the computations called
+        count, loops = 0, False
+        for line in bodies.get(name, ()):
+            count += 1
+            loops |= " while(" in line
+            called = re.search(r"calls=(%[\w.\-]+)", line)
+            if called:
+                inner, inner_loops = walk(called.group(1))
+                count, loops = count + inner, loops | inner_loops
+        return count, loops
+
+    loop_bodies = re.findall(r" while\(.*?body=(%[\w.\-]+)", hlo)
+    sizes = [n for n, loops in map(walk, loop_bodies) if not loops]
+    return max(sizes, default=0)
 
 
 def _start(path: str, n: int, program: str):
@@ -117,7 +149,8 @@ def main() -> None:
         i = info[name]
         print(
             f"{name}: {i['path']}\n   trace+lower {i['lower']:.1f} s, XLA compile "
-            f"{i['compile']:.1f} s ({i['lines']} lines of compiled HLO), "
+            f"{i['compile']:.1f} s ({i['lines']} lines of compiled HLO; step loop "
+            f"{step_loop_instructions(i['hlo'])} instructions), "
             f"{statistics.median(rounds[name]):.1f} us/impact "
             f"(range {min(rounds[name]):.1f}-{max(rounds[name]):.1f}), CPU "
             f"{statistics.median(cpu[name]):.1f} us/impact, mean steps {i['steps']:.1f}"

@@ -14,3 +14,50 @@ test_benchmark_runs = benchmark_test(
         ("bench_dynamic_bridge.py", "--n 8 --rounds 1", "dynamic / static"),
     ]
 )
+
+
+def test_the_step_loop_is_the_largest_loop_without_a_loop_inside():
+    """`bench_ab.step_loop_instructions` on a hand-written HLO text: an outer loop whose
+    body holds an inner loop (not counted, however large), the inner loop's body with one
+    fusion (its 3 instructions counted with the body's 2), and a smaller loop of 2."""
+    import importlib.util
+
+    from benchmark_runs import BENCHMARKS
+
+    spec = importlib.util.spec_from_file_location("bench_ab", BENCHMARKS / "bench_ab.py")
+    bench_ab = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_ab)
+    hlo = """\
+%fused (p: f64[8]) -> f64[8] {
+  %p = f64[8] parameter(0)
+  %a = f64[8] sqrt(%p)
+  ROOT %b = f64[8] add(%a, %a)
+}
+
+%inner_body (t: f64[8]) -> f64[8] {
+  %t = f64[8] parameter(0)
+  ROOT %f = f64[8] fusion(%t), kind=kLoop, calls=%fused
+}
+
+%small_body (t: f64[8]) -> f64[8] {
+  %t = f64[8] parameter(0)
+  ROOT %n = f64[8] negate(%t)
+}
+
+%outer_body (t: f64[8]) -> f64[8] {
+  %t = f64[8] parameter(0)
+  %x1 = f64[8] add(%t, %t)
+  %x2 = f64[8] add(%x1, %t)
+  %x3 = f64[8] add(%x2, %t)
+  %x4 = f64[8] add(%x3, %t)
+  ROOT %w = f64[8] while(%x4), condition=%cond, body=%inner_body
+}
+
+ENTRY %main (x: f64[8]) -> f64[8] {
+  %x = f64[8] parameter(0)
+  %s = f64[8] while(%x), condition=%cond, body=%small_body
+  ROOT %w = f64[8] while(%s), condition=%cond, body=%outer_body
+}
+"""
+    assert bench_ab.step_loop_instructions(hlo) == 5
+    assert bench_ab.step_loop_instructions("ENTRY %main () -> f64[] {\n}\n") == 0
