@@ -53,7 +53,9 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
     h = jax.lax.stop_gradient(st.h)
     y1, err, k1 = rk_step(_field, st.y, h, st.k, args)
     accept, h_next = control_step(st.y, y1, err, h, st.rejected, problem.rtol, problem.atol)
-    g1 = _conditions(y1, args, problem.v_floor)
+    # Formed once, behind a barrier: XLA otherwise copies the conditions (`at_rest`'s above
+    # all) into every fusion that reads them, 8 % of the step's instructions (bench_ab.py)
+    g1 = jax.lax.optimization_barrier(_conditions(y1, args, problem.v_floor))
     directions = (args[0].up, False, False)
     crossings = [crossed(st.g[i], g1[i], d) & accept for i, d in enumerate(directions)]
     fired, any_hit = first_true(crossings)
