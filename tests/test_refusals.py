@@ -216,6 +216,26 @@ CASES = [
         r"twice",
     ),
     ("nothing free", lambda d: im.fit_return_map(_MAP, Params(), []), ValueError, r"empty"),
+    (
+        "a start for a fixed parameter",
+        lambda d: im.fit_return_map(_MAP, Params(), ["eps"], start={"Vt": 0.1}),
+        ValueError,
+        r"start names 'Vt', which is not free",
+    ),
+    (
+        "a start for a fixed parameter of a trajectory fit",
+        lambda d: im.fit_trajectory(RECORD_T, RECORD_S, Params(), ["eps"], start={"Vt": 0.1}),
+        ValueError,
+        r"start names 'Vt', which is not free \(free: eps, H0, t0\)",
+    ),
+    (
+        "a start for the release of a trajectory fit that holds it",
+        lambda d: im.fit_trajectory(
+            RECORD_T, RECORD_S, Params(), ["eps"], fit_release=False, start={"H0": 0.01}
+        ),
+        ValueError,
+        r"start names 'H0', which is not free",
+    ),
     # tracked records in memory
     (
         "times decreasing",

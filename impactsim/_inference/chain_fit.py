@@ -346,8 +346,4 @@ def chain_problem(
     )
     start_values = {n: float(getattr(params, n)) for n in free}
     start_values.update({label: float(d.E[0]) for label, d in zip(firsts, drops.values())})
-    for name, value in (start or {}).items():
-        if name not in names:
-            raise ValueError(f"start names {name!r}, which is not free ({names})")
-        start_values[name] = float(value)
-    return problem, problem.z_start(start_values)
+    return problem, problem.z_start(start_values, start)

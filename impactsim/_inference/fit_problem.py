@@ -73,11 +73,21 @@ class AbstractFitProblem(abc.ABC):
     def fitted(self, best: np.ndarray, model: np.ndarray) -> tuple[dict, dict]:
         """The fitted `Params` and the model values, by data set."""
 
-    def z_start(self, start: Mapping[str, float]) -> np.ndarray:
-        """The free vector (padded to the entry bucket) at the natural values `start`."""
+    def z_start(
+        self, defaults: Mapping[str, float], start: Mapping[str, float] | None = None
+    ) -> np.ndarray:
+        """The free vector (padded to the entry bucket) at the natural values `defaults`
+        (one per free entry), overridden by the user's `start`, which may name free
+        entries only: a start for a fixed one would be silently ignored."""
+        values = dict(defaults)
+        for name, value in (start or {}).items():
+            if name not in self.names:
+                free = ", ".join(self.names)
+                raise ValueError(f"start names {name!r}, which is not free (free: {free})")
+            values[name] = float(value)
         z = np.zeros(-(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET)
         for e, name in enumerate(self.names):
-            z[e] = to_unconstrained(self.entry_field[e], start[name])
+            z[e] = to_unconstrained(self.entry_field[e], values[name])
         return z
 
 

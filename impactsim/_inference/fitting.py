@@ -94,11 +94,7 @@ def fit_return_map(
     for e, name in enumerate(problem.names):
         set_name = problem.entry_sets[e][0]
         start_values[name] = float(getattr(problem.params[set_name], problem.entry_field[e]))
-    for name, value in (start or {}).items():
-        if name not in problem.names:
-            raise ValueError(f"start names {name!r}, which is not free ({problem.names})")
-        start_values[name] = float(value)
-    z0 = problem.z_start(start_values)
+    z0 = problem.z_start(start_values, start)
     result = _finish(problem, problem.solve(z0), z0)
     if profiles == "auto":
         profiles = tuple(n for n, f in zip(problem.names, problem.entry_field) if f == "delta")

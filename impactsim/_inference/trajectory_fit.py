@@ -287,8 +287,7 @@ def fit_trajectory(
     )
     start_values = {n: float(getattr(params, n)) for n in free}
     start_values.update(H0=H0, t0=t0)
-    start_values.update({k: float(v) for k, v in (start or {}).items()})
-    z0 = problem.z_start(start_values)
+    z0 = problem.z_start(start_values, start)
     result = _finish(problem, problem.solve(z0), z0)
     for name in profiles:
         result.profile(name)
