@@ -58,9 +58,10 @@ t = time.perf_counter(); low = f.lower(x, v); lower = time.perf_counter() - t
 t = time.perf_counter(); run = low.compile(); compile = time.perf_counter() - t
 out = run(x, v)
 out = out[0] if program == "jac3" else out
+hlo = run.as_text()
 print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).tolist()[:50],
                       steps=float(np.mean(out.num_steps)), path=im.__file__,
-                      lines=run.as_text().count("\n"), hlo=run.as_text())), flush=True)
+                      lines=hlo.count("\n"), hlo=hlo)), flush=True)
 for line in sys.stdin:
     t, c = time.perf_counter(), time.process_time()
     jax.block_until_ready(run(x, v))
