@@ -6,6 +6,7 @@ and the whole impact to the phase-by-phase program (`backend="rk-phases"`), whic
 only the step and the event location with it.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,6 +63,45 @@ def test_field_and_events_equal_each_phase_law(number, clamp, capillary):
             assert bool(switches.up if i == 0 else False) == up
         for i in range(len(phase.conditions), 3):  # a phase without a third event
             assert float(conditions[i]) > 0
+
+
+@pytest.mark.parametrize("capillary", ["willett", "willett-full"])
+@pytest.mark.parametrize("clamp", [True, False])
+@pytest.mark.parametrize("number", range(4))
+def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
+    """The field's written-out JVP (`machine_field_jvp`) against JAX's JVP of the same field
+    (`_field_terms`), at random states, with tangents on the state and on every float
+    coefficient, on the state alone and on the coefficients alone (symbolic zeros for the
+    rest), in every phase, with each bridge force and a Schiller-Naumann drag."""
+    params = im.Params(
+        h_film=20e-6, eta=0.05, clamp=clamp, capillary=capillary, theta=0.3, drag="schiller-naumann"
+    )
+    coef = laws.Coefficients.from_params(params)
+    L, V = jnp.asarray(3e-6), jnp.asarray(0.4)
+    args = (machine_field._switches(jnp.asarray(number), L, V, coef, clamp), coef)
+    floats, static = eqx.partition(args, eqx.is_inexact_array)
+
+    def written(y, floats):
+        return machine_field._field(y, eqx.combine(floats, static))
+
+    def by_jax(y, floats):
+        return machine_field._field_terms(y, eqx.combine(floats, static))["value"]
+
+    def agree(primals, tangents, which):
+        value, got = jax.jvp(lambda *x: written(*which(*x)), primals, tangents)
+        expected_value, expected = jax.jvp(lambda *x: by_jax(*which(*x)), primals, tangents)
+        np.testing.assert_array_equal(value, expected_value)
+        scale = float(jnp.max(jnp.abs(expected)))
+        np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-13 * scale)
+
+    rng = np.random.default_rng(10 + number)
+    for y in _states(rng, 20, in_contact=number in (1, 2)):
+        y = jnp.asarray(y)
+        t_y = jnp.asarray(rng.normal(size=7))
+        t_floats = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=np.shape(a))) * a, floats)
+        agree((y, floats), (t_y, t_floats), lambda y, f: (y, f))
+        agree((y,), (t_y,), lambda y: (y, floats))
+        agree((floats,), (t_floats,), lambda f, y=y: (y, f))
 
 
 def _draw(rng):

@@ -55,7 +55,9 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
     accept, h_next = control_step(st.y, y1, err, h, st.rejected, problem.rtol, problem.atol)
     # Formed once, behind a barrier: XLA otherwise copies the conditions (`at_rest`'s above
     # all) into every fusion that reads them, 8 % of the step's instructions (bench_ab.py)
-    g1 = jax.lax.optimization_barrier(_conditions(y1, args, problem.v_floor))
+    # Without a tangent: the conditions only place an event (the located state's tangent
+    # comes from Newton on the step map), and a Jacobian carried all 3 per tangent per step
+    g1 = jax.lax.stop_gradient(jax.lax.optimization_barrier(_conditions(y1, args, problem.v_floor)))
     directions = (args[0].up, False, False)
     crossings = [crossed(st.g[i], g1[i], d) & accept for i, d in enumerate(directions)]
     fired, any_hit = first_true(crossings)
@@ -235,6 +237,13 @@ def run_machine(
         state = _creep_through_film(state, creeping, film, v_in, problem)
     # every carry batched and with a tangent from the start (see `autodiff.anchored`)
     state = anchored(state, [v_in] + [x for x in jax.tree.leaves(coef) if eqx.is_array(x)])
+    stepper = state.stepper  # the conditions batched, but without a tangent (`_step`)
+    state = dataclasses.replace(
+        state,
+        stepper=dataclasses.replace(
+            stepper, g=jax.lax.stop_gradient(stepper.g), g_end=jax.lax.stop_gradient(stepper.g_end)
+        ),
+    )
     state = jax.lax.while_loop(
         lambda s: s.stepper.phase != DONE, lambda s: _round(s, problem), state
     )

@@ -9,6 +9,7 @@ every phase of every batch member.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool
 
@@ -16,6 +17,7 @@ from .._core.types import Scalar
 from .clocks import Scales
 from .conditions import REST_FLOOR, clamp_release, rest_scales, slowness
 from .laws import Coefficients
+from .machine_field_jvp import field_jvp
 
 # Phase numbers, in the order of `impact.SEGMENT_PHASES`; DONE ends the machine.
 IN_APPROACH, IN_CONTACT, IN_COAST, IN_WITHDRAWAL, DONE = 0, 1, 2, 3, 4
@@ -74,23 +76,17 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
     )
 
 
-def _field(y, args):
-    """y = (s/L, v/V, losses / (ms V^2), clock's extra) in the phase's clock variable.
-
-    Every phase's force law (`laws.approach_law`, ...) and clock at once, with `sw`
-    switching the terms. Written out rather than composed from `forces`: with the terms
-    switched by data, XLA evaluates all of them in every stage, and the divisions dominate
-    (Willett's denominator, the lubrication film and the quartic clock each need one);
-    here one reciprocal serves all three. The tests hold it to the laws of `phases`.
-    """
+def _field_terms(y, args) -> dict:
+    """The field's value and the intermediate terms that its JVP reads (`_field`)."""
     sw, coef = args
     scales = sw.scales
     s, v = y[0] * scales.L, y[1] * scales.V
     xi = jnp.maximum(-s, 0.0)
     touching = xi > 0
     root = jnp.sqrt(jnp.where(touching, xi, 1.0))
+    quarter = jnp.sqrt(root)  # xi^(1/4)
     f_el = jnp.where(touching, sw.k * xi * root, 0.0)  # Hertz, k xi^(3/2)
-    f_damp = jnp.where(touching, sw.c_damp * jnp.sqrt(root) * -v, 0.0)  # c xi^(1/4) dxi/dt
+    f_damp = jnp.where(touching, sw.c_damp * quarter * -v, 0.0)  # c xi^(1/4) dxi/dt
     gap = jnp.maximum(s, 0.0)
     S = gap * sw.inverse_bridge_length
     willett = jnp.where(sw.willett, coef.bridge_denominator(S), 1.0)
@@ -108,7 +104,22 @@ def _field(y, args):
     dt_quartic = cube * (4.0 + cube) * willett * film * inverse
     dt = jnp.where(sw.quartic, dt_quartic, jnp.where(sw.gap_clock, film * sw.inverse_L, 1.0))
     d_extra = jnp.where(sw.quartic, 1.0, dt)  # sigma itself, or the time
-    return jnp.concatenate([dt * rates, jnp.reshape(d_extra, (1,))])
+    value = jnp.concatenate([dt * rates, jnp.reshape(d_extra, (1,))])
+    return dict(locals(), value=value)
+
+
+@jax.custom_jvp
+def _field(y, args):
+    """y = (s/L, v/V, losses / (ms V^2), clock's extra) in the phase's clock variable.
+
+    Every phase's force law (`laws.approach_law`, ...) and clock at once, with `sw`
+    switching the terms. Written out rather than composed from `forces`: with the terms
+    switched by data, XLA evaluates all of them in every stage, and the divisions dominate
+    (Willett's denominator, the lubrication film and the quartic clock each need one);
+    here one reciprocal serves all three. The tests hold it to the laws of `phases`, and
+    its JVP (`_field_jvp`, written out too) to JAX's.
+    """
+    return _field_terms(y, args)["value"]
 
 
 def _conditions(y, args, v_floor):
@@ -118,3 +129,8 @@ def _conditions(y, args, v_floor):
     slow = slowness(s, v, coef, sw.rest_pull, sw.rest_inverse_force, sw.rest_floor)
     rest = jnp.where(sw.at_rest, slow, 1.0)  # `conditions.at_rest`
     return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
+
+
+_field.defjvp(
+    lambda primals, tangents: field_jvp(_field_terms, primals, tangents), symbolic_zeros=True
+)

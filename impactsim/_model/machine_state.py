@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
@@ -83,7 +84,7 @@ def _enter(state: _State, phase, s0, v0, L, V, coef, clamp: bool, v_floor) -> _S
     args = (_switches(phase, L, V, coef, clamp), coef)
     row = jnp.stack([state.time, s0, v0, L, V, zero, 1.0 + zero])
     here = (jnp.arange(4) == phase) & ~done
-    g = _conditions(y, args, v_floor)
+    g = jax.lax.stop_gradient(_conditions(y, args, v_floor))  # as in `machine._step`
     stepper = dataclasses.replace(
         state.stepper,
         phase=phase,
