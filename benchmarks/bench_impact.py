@@ -181,11 +181,17 @@ def measure_jax(n: int, devices: int, n_scipy: int, rounds: int) -> dict:
         jax.block_until_ready(jac3(Vt[:m], v_in[:m]))
         fwd = compiler.jit(jax.vmap(one))
         jax.block_until_ready(fwd(Vt[:m], v_in[:m]))
-        t_jac = _time(lambda: jax.block_until_ready(jac(Vt[:m], v_in[:m])), 2)
-        t_jac3 = _time(lambda: jax.block_until_ready(jac3(Vt[:m], v_in[:m])), 2)
-        t_fwd = _time(lambda: jax.block_until_ready(fwd(Vt[:m], v_in[:m])), 2)
-        out["jacfwd_over_forward"] = t_jac / t_fwd
-        out["jacfwd3_over_forward"] = t_jac3 / t_fwd
+        # in alternating rounds, as the rest: the ratio of each round, its median and range
+        over_all, over_three = [], []
+        for _ in range(rounds):
+            t_fwd = _time(lambda: jax.block_until_ready(fwd(Vt[:m], v_in[:m])), 1)
+            t_jac = _time(lambda: jax.block_until_ready(jac(Vt[:m], v_in[:m])), 1)
+            t_jac3 = _time(lambda: jax.block_until_ready(jac3(Vt[:m], v_in[:m])), 1)
+            over_all.append(t_jac / t_fwd)
+            over_three.append(t_jac3 / t_fwd)
+        out["jacfwd_over_forward"] = over_all
+        out["jacfwd3_over_forward"] = over_three
+        out["jacfwd_batch"] = m
         out["jacfwd_inputs"] = len(im.Params().float_fields()) - 1
     return out
 
@@ -249,10 +255,12 @@ def main(argv=None):
         f"{max(over):.2f})"
     )
     print(f"jit compile time (batch of {args.n}): {one['compile_s']:.1f} s")
+    every, three = one["jacfwd_over_forward"], one["jacfwd3_over_forward"]
     print(
         f"jacfwd of v_out w.r.t. {one['jacfwd_inputs']} float fields (all but h_film), over "
-        f"the forward pass: {one['jacfwd_over_forward']:.1f}x; w.r.t. eps, Vt, delta: "
-        f"{one['jacfwd3_over_forward']:.1f}x"
+        f"the forward pass: {np.median(every):.1f}x (range {min(every):.1f}-{max(every):.1f}); "
+        f"w.r.t. eps, Vt, delta: {np.median(three):.1f}x (range {min(three):.1f}-"
+        f"{max(three):.1f}), {args.rounds} alternating rounds of {one['jacfwd_batch']} impacts"
     )
     print(f"captured in the batch: {one['stuck']}; max |ledger residual|: {one['max_ledger']:.1e}")
     print(

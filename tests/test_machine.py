@@ -89,21 +89,28 @@ def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
     def by_jax(y, floats):
         return machine_field._field_terms(y, eqx.combine(floats, static))["value"]
 
-    def agree(primals, tangents, which):
-        value, got = jax.jvp(lambda *x: written(*which(*x)), primals, tangents)
-        expected_value, expected = jax.jvp(lambda *x: by_jax(*which(*x)), primals, tangents)
-        np.testing.assert_array_equal(value, expected_value)
-        scale = float(jnp.max(jnp.abs(expected)))
-        np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-13 * scale)
+    def jvps(field, y, t_y, t_floats):
+        """The value, and the JVP along the state and coefficients, the state alone and the
+        coefficients alone (the other's tangent a symbolic zero)."""
+        return (
+            field(y, floats),
+            jax.jvp(field, (y, floats), (t_y, t_floats))[1],
+            jax.jvp(lambda y: field(y, floats), (y,), (t_y,))[1],
+            jax.jvp(lambda f: field(y, f), (floats,), (t_floats,))[1],
+        )
 
     rng = np.random.default_rng(10 + number)
-    for y in _states(rng, 20, in_contact=number in (1, 2)):
-        y = jnp.asarray(y)
-        t_y = jnp.asarray(rng.normal(size=7))
-        t_floats = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=np.shape(a))) * a, floats)
-        agree((y, floats), (t_y, t_floats), lambda y, f: (y, f))
-        agree((y,), (t_y,), lambda y: (y, floats))
-        agree((floats,), (t_floats,), lambda f, y=y: (y, f))
+    n = 20
+    ys = jnp.asarray(_states(rng, n, in_contact=number in (1, 2)))
+    t_ys = jnp.asarray(rng.normal(size=(n, 7)))
+    t_floats = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=(n, *np.shape(a)))) * a, floats)
+    got = jax.vmap(lambda *x: jvps(written, *x))(ys, t_ys, t_floats)
+    expected = jax.vmap(lambda *x: jvps(by_jax, *x))(ys, t_ys, t_floats)
+    np.testing.assert_array_equal(got[0], expected[0])
+    for case, g, e in zip(("both", "state", "coefficients"), got[1:], expected[1:]):
+        scale = jnp.max(jnp.abs(e), axis=1, keepdims=True)  # per state
+        excess = jnp.abs(g - e) - (1e-11 * jnp.abs(e) + 1e-13 * scale)
+        assert float(jnp.max(excess)) <= 0.0, (case, float(jnp.max(jnp.abs(g - e) / scale)))
 
 
 def _draw(rng):
