@@ -84,7 +84,7 @@ def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
     floats, static = eqx.partition(args, eqx.is_inexact_array)
 
     def written(y, floats):
-        return machine_field._field(y, eqx.combine(floats, static))
+        return machine_field._field_written(y, eqx.combine(floats, static))
 
     def by_jax(y, floats):
         return machine_field._field_terms(y, eqx.combine(floats, static))["value"]

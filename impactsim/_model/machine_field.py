@@ -108,18 +108,26 @@ def _field_terms(y, args) -> dict:
     return dict(locals(), value=value)
 
 
-@jax.custom_jvp
-def _field(y, args):
+def _field_plain(y, args):
     """y = (s/L, v/V, losses / (ms V^2), clock's extra) in the phase's clock variable.
 
     Every phase's force law (`laws.approach_law`, ...) and clock at once, with `sw`
     switching the terms. Written out rather than composed from `forces`: with the terms
     switched by data, XLA evaluates all of them in every stage, and the divisions dominate
     (Willett's denominator, the lubrication film and the quartic clock each need one);
-    here one reciprocal serves all three. The tests hold it to the laws of `phases`, and
-    its JVP (`_field_jvp`, written out too) to JAX's.
+    here one reciprocal serves all three. The tests hold it to the laws of `phases`.
     """
     return _field_terms(y, args)["value"]
+
+
+# The same field with its JVP written out (`machine_field_jvp`; the tests hold it to JAX's).
+_field_written = jax.custom_jvp(_field_plain)
+
+# The field the machine steps. The written-out JVP made a Jacobian over eps, Vt and delta
+# 9-12 % faster and its compile shorter on jax 0.10 (either XLA CPU code generator), but
+# 6-8 % slower on jax 0.12, whose generator does better with JAX's own JVP of the field
+# (`benchmarks/README.md`): each jax gets the faster
+_field = _field_written if jax.__version_info__ < (0, 11) else _field_plain
 
 
 def _conditions(y, args, v_floor):
@@ -131,6 +139,6 @@ def _conditions(y, args, v_floor):
     return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
 
 
-_field.defjvp(
+_field_written.defjvp(
     lambda primals, tangents: field_jvp(_field_terms, primals, tangents), symbolic_zeros=True
 )
