@@ -72,8 +72,7 @@ def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
     """The field's written-out JVP (`machine_field_jvp`) against JAX's JVP of the same field
     (`_field_terms`), at random states, with tangents on the state and on every float
     coefficient, on the state alone and on the coefficients alone (symbolic zeros for the
-    rest), in every phase, with each bridge force and each form of the air drag's JVP
-    (Stokes written out, Schiller-Naumann by JAX)."""
+    rest), in every phase, with each bridge force and two drag laws."""
     drag = "stokes" if capillary == "willett" else "schiller-naumann"
     params = im.Params(
         h_film=20e-6, eta=0.05, clamp=clamp, capillary=capillary, theta=0.3, drag=drag

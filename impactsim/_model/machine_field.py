@@ -122,6 +122,9 @@ def _field_plain(y, args):
 
 # The same field with its JVP written out (`machine_field_jvp`; the tests hold it to JAX's).
 _field_written = jax.custom_jvp(_field_plain)
+_field_written.defjvp(
+    lambda primals, tangents: field_jvp(_field_terms, primals, tangents), symbolic_zeros=True
+)
 
 # The field the machine steps. The written-out JVP made a Jacobian over eps, Vt and delta
 # 9-12 % faster and its compile shorter on jax 0.10 (either XLA CPU code generator), but
@@ -137,8 +140,3 @@ def _conditions(y, args, v_floor):
     slow = slowness(s, v, coef, sw.rest_pull, sw.rest_inverse_force, sw.rest_floor)
     rest = jnp.where(sw.at_rest, slow, 1.0)  # `conditions.at_rest`
     return jnp.stack([first, sw.speed_sign * v - sw.floor_weight * v_floor, rest])
-
-
-_field_written.defjvp(
-    lambda primals, tangents: field_jvp(_field_terms, primals, tangents), symbolic_zeros=True
-)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import operator
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
@@ -91,15 +92,13 @@ def field_jvp(terms_of, primals, tangents):
     d_S = _sum(_times(d_gap, sw.inverse_bridge_length), _times(t_sw.inverse_bridge_length, gap))
     t_fit = [_live(t) for t in t_coef.fit] if t_coef.fit is not None else [None] * 3
     d_willett = None
-    if coef.capillary != "willett-full":  # 1 + 1.05 S + 2.5 S^2, written out: traces faster
-        d_willett = _where(sw.willett, _times(d_S, 1.05 + 5.0 * p["S"]))
-    elif d_S is not None or any(t is not None for t in t_fit):
-        zeros = [jnp.zeros_like(f) if t is None else t for f, t in zip(coef.fit, t_fit)]
-        d_S_full = jnp.zeros_like(p["S"]) if d_S is None else d_S
+    if d_S is not None or any(t is not None for t in t_fit):
+        # the coefficients' own law (Willett's polynomial or his full fit), by JAX
+        fit_tangents = [jnp.zeros_like(f) if t is None else t for f, t in zip(coef.fit, t_fit)]
         _, d_denominator = jax.jvp(
-            lambda S, *fit: forces.willett_fit_denominator(S, *fit),
+            lambda S, *fit: eqx.tree_at(lambda c: c.fit, coef, fit).bridge_denominator(S),
             (p["S"], *coef.fit),
-            (d_S_full, *zeros),
+            (jnp.zeros_like(p["S"]) if d_S is None else d_S, *fit_tangents),
         )
         d_willett = _where(sw.willett, d_denominator)
     d_film = _sum(d_gap, t_coef.delta)
@@ -121,13 +120,7 @@ def field_jvp(terms_of, primals, tangents):
     )
     air_tangents = (d_v, t_coef.eta_air, t_coef.R, t_coef.rho_air)
     d_air = None
-    if coef.drag == "stokes":  # -6 pi eta_air R v, written out
-        stokes = -6.0 * jnp.pi * coef.eta_air * coef.R
-        d_stokes = _times(
-            _sum(_times(t_coef.eta_air, coef.R), _times(t_coef.R, coef.eta_air)), -6.0 * jnp.pi
-        )
-        d_air = _sum(_times(d_v, stokes), _times(d_stokes, v))
-    elif any(t is not None for t in air_tangents):
+    if any(t is not None for t in air_tangents):  # the coefficients' drag law, by JAX
         air_primals = (v, coef.eta_air, coef.R, coef.rho_air)
         _, d_air = jax.jvp(
             lambda *a: forces.air_drag(*a, coef.drag),
