@@ -72,34 +72,47 @@ def _point_fields(z, arrays: _Arrays, driven: tuple[str, ...]) -> dict:
     return fields
 
 
-def _model(z, arrays: _Arrays, statics: dict, opts: DropOptions, driven: tuple[str, ...]):
-    """E_{n+1} of every data point at free values z (0 where the model captures).
-
-    NaN where the simulation failed at this trial point (a spent step budget): the
-    Levenberg-Marquardt step is then rejected and shortened, as for any bad trial point.
-    """
-
+def bounce_batch(fields: dict, E_n, statics: dict, opts: DropOptions):
+    """E_{n+1} of a batch of bounces, one per entry of `fields` (every Params field, each
+    of the batch's shape) and `E_n` (0 where the model captures, NaN where the simulation
+    failed: a spent step budget), under one custom JVP around the batch, none inside it
+    (`impact_forward`)."""
     forward = dataclasses.replace(opts, custom_jvp=False)
 
     def one(fields, E_n):
         E_next, code = bounce_from_energy(Params(**fields, **statics), E_n, forward)
         return jnp.where(code == 0, E_next, jnp.nan)
 
-    def batch(inputs):  # one custom JVP around the batch, none inside it (`impact_forward`)
+    def batch(inputs):
         fields, E_n = inputs
         return jax.vmap(one)(fields, E_n)
 
-    return batch_jvp(batch)((_point_fields(z, arrays, driven), arrays.E_n))
+    return batch_jvp(batch)((fields, E_n))
+
+
+def _model(z, arrays: _Arrays, statics: dict, opts: DropOptions, driven: tuple[str, ...]):
+    """E_{n+1} of every data point at free values z (0 where the model captures).
+
+    NaN where the simulation failed at this trial point (a spent step budget): the
+    Levenberg-Marquardt step is then rejected and shortened, as for any bad trial point.
+    """
+    return bounce_batch(_point_fields(z, arrays, driven), arrays.E_n, statics, opts)
+
+
+def residual_rows(model, z, arrays: _Arrays):
+    """The residuals from the model's E_{n+1} at the data: robust-transformed data rows,
+    then the priors' rows."""
+    data = arrays.weight * (model - arrays.E_next)
+    natural = _natural(z, arrays.upper)
+    prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
+    robust = robust_residuals(data, arrays.loss, arrays.f_scale)
+    return jnp.concatenate([robust, prior])
 
 
 def _residuals(z, args):
     """The residuals the solver minimises: robust-transformed data rows, then priors."""
     arrays, statics, opts, driven = args
-    data = arrays.weight * (_model(z, arrays, statics, opts, driven) - arrays.E_next)
-    natural = _natural(z, arrays.upper)
-    prior = (natural - arrays.prior_mean) * arrays.prior_inv_sd
-    robust = robust_residuals(data, arrays.loss, arrays.f_scale)
-    return jnp.concatenate([robust, prior])
+    return residual_rows(_model(z, arrays, statics, opts, driven), z, arrays)
 
 
 @dataclasses.dataclass(eq=False)  # hashable by identity: a FitResult holds it as static
