@@ -50,6 +50,8 @@ from ._inference.design import design as design  # noqa: E402
 from ._inference.fit_result import FitError as FitError  # noqa: E402
 from ._inference.fit_result import FitResult as FitResult  # noqa: E402
 from ._inference.fitting import fit_return_map as fit_return_map  # noqa: E402
+from ._inference.posterior import sample_posterior as sample_posterior  # noqa: E402
+from ._inference.posterior_result import Posterior as Posterior  # noqa: E402
 from ._inference.sensitivity import Sensitivity as Sensitivity  # noqa: E402
 from ._inference.sensitivity import sensitivity as sensitivity  # noqa: E402
 from ._inference.stokes_fit import WetRestitutionFit as WetRestitutionFit  # noqa: E402
@@ -83,6 +85,8 @@ __all__ = [
     "fit_return_map",
     "fit_trajectory",
     "fit_apex_chain",
+    "sample_posterior",
+    "Posterior",
     "ApexSequence",
     "design",
     "Experiment",
