@@ -311,6 +311,55 @@ def cmd_cache(args) -> None:
     print(f"  move it with {cache.ENV}=PATH, turn it off with {cache.ENV}=off")
 
 
+def cmd_posterior(args) -> None:
+    from pathlib import Path
+
+    import numpy as np
+
+    spec = _fit_spec(args)
+    bounds = dict(spec.bounds)
+    for name, numbers in pairs(args.bounds, "--bounds").items():
+        if len(numbers) != 2:
+            raise SystemExit(f"--bounds {name} expects LOW,HIGH")
+        bounds[name] = tuple(numbers)
+    print(f"sampling the posterior of {spec.title}: free {', '.join(spec.free)}")
+    print("(the first run with these options compiles the sampler: ~2 min on 2 cores, then cached)")
+    post = spec.posterior(
+        bounds=bounds, chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed
+    )
+    print(post.report())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out / "posterior.npz", "wb") as handle:
+        np.savez(
+            handle,
+            names=np.array(post.names),
+            draws=np.asarray(post.draws),
+            divergent=np.asarray(post.divergent),
+            rhat=np.asarray(post.rhat),
+            ess_bulk=np.asarray(post.ess_bulk),
+        )
+    written = [out / "posterior.npz"]
+    if not args.no_plot:
+        from . import plots
+
+        plots.plot_corner(post, out / "corner.png", title=f"{spec.title}: posterior (NUTS)")
+        written.append(out / "corner.png")
+    print("wrote " + ", ".join(map(str, written)))
+
+
+def _fit_source(parser, source_help: str) -> None:
+    """The arguments that state a fit (`_fit_spec`): a source and, for a CSV, its options."""
+    parser.add_argument("source", help=source_help)
+    parser.add_argument("--free", help="comma-separated fields to fit (default eps,Vt,delta)")
+    parser.add_argument(
+        "--prior", action="append", default=[], metavar="NAME=MEAN,SD", help="Gaussian prior"
+    )
+    parser.add_argument(
+        "--start", action="append", default=[], metavar="NAME=VALUE", help="starting value"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="impactsim", description="Differentiable model of a wet impact."
@@ -350,17 +399,24 @@ def main(argv: list[str] | None = None) -> None:
     p_fit = sub.add_parser(
         "fit", parents=[common], help="fit eps, Vt, delta to a return map (or a fit.toml)"
     )
-    p_fit.add_argument("source", help="fit.toml, or a return-map CSV (E_n,E_next[,sigma])")
-    p_fit.add_argument("--free", help="comma-separated fields to fit (default eps,Vt,delta)")
-    p_fit.add_argument(
-        "--prior", action="append", default=[], metavar="NAME=MEAN,SD", help="Gaussian prior"
-    )
-    p_fit.add_argument(
-        "--start", action="append", default=[], metavar="NAME=VALUE", help="starting value"
-    )
+    _fit_source(p_fit, "fit.toml, or a return-map CSV (E_n,E_next[,sigma])")
     p_fit.add_argument("--out", default=".", help="folder for result.json and fit.png")
     p_fit.add_argument("--no-plot", action="store_true", help="skip fit.png")
     p_fit.set_defaults(func=cmd_fit)
+    p_post = sub.add_parser(
+        "posterior", parents=[common], help="sample the posterior of a fit (NUTS), a corner plot"
+    )
+    _fit_source(p_post, "fit.toml, or a return-map CSV with sigma")
+    p_post.add_argument(
+        "--bounds", action="append", default=[], metavar="NAME=LOW,HIGH", help="log-uniform prior"
+    )
+    p_post.add_argument("--chains", type=int, default=4)
+    p_post.add_argument("--warmup", type=int, default=400, help="adapting transitions per chain")
+    p_post.add_argument("--draws", type=int, default=600, help="kept transitions per chain")
+    p_post.add_argument("--seed", type=int, default=0)
+    p_post.add_argument("--out", default=".", help="folder for posterior.npz and corner.png")
+    p_post.add_argument("--no-plot", action="store_true", help="skip corner.png")
+    p_post.set_defaults(func=cmd_posterior)
     p_sens = sub.add_parser(
         "sensitivity", parents=[common], help="exact derivatives of one impact's outputs"
     )

@@ -1,5 +1,7 @@
 """The command line prints the channel table and rejects bad input with a message."""
 
+from pathlib import Path
+
 import pytest
 
 from impactsim.cli import main
@@ -18,6 +20,9 @@ def test_impact_command_prints_the_channel_table(capsys):
         assert label in out
 
 
+WATER_FIT = str(Path(__file__).parents[1] / "fits" / "paper-like" / "fit.toml")
+
+
 @pytest.mark.parametrize(
     "argv,message",
     [
@@ -27,6 +32,13 @@ def test_impact_command_prints_the_channel_table(capsys):
         (["impact", "--v-in", "0.6", "--set", "eps"], "NAME=VALUE"),
         (["impact", "--v-in", "0.6", "--set", "clamp=maybe"], "not a yes or no"),
         (["impact", "--v-in", "0.6", "--set", "eps=abc"], "not a number"),
+        # the posterior's settings and priors are checked before anything compiles
+        (["posterior", WATER_FIT, "--chains", "1"], "chains must be"),
+        (["posterior", WATER_FIT, "--bounds", "delta=1e-9"], "LOW,HIGH"),
+        (
+            ["posterior", WATER_FIT, "--bounds", "delta=1e-3,1e-9"],
+            "0 < low < high",
+        ),
     ],
 )
 def test_bad_input_exits_with_a_message(argv, message):

@@ -13,6 +13,9 @@ eps = 0.7
 
 [priors]                            # optional: Gaussian priors, [mean, sd]
 Vt = [0.25, 0.06]
+
+[bounds]                            # optional: log-uniform priors, [low, high], for the
+delta = [1e-9, 1e-3]                # posterior (`sample_posterior`); the fit ignores them
 ```
 
 A global fit lists its data sets instead of `data`, each with its own `[sets.NAME.params]`
@@ -41,7 +44,9 @@ from .._core.files import DataFileError, read_text
 from .._experiment.returnmap import ReturnMap
 from .._model.params import FIELD_RANGES, STATIC_OPTIONS, Params
 
-_TOP_KEYS = {"title", "data", "free", "shared", "params", "start", "priors", "sets", "fit"}
+_TOP_KEYS = {
+    "title", "data", "free", "shared", "params", "start", "priors", "bounds", "sets", "fit",
+}  # fmt: skip
 _STATIC_KEYS = set(STATIC_OPTIONS)
 
 
@@ -58,6 +63,7 @@ class FitSpec:
     priors: dict[str, tuple[float, float]]
     start: dict[str, float]
     options: dict
+    bounds: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
 
     def run(self, **overrides):
         """`fit_return_map` with this file's arguments (keywords override them)."""
@@ -66,6 +72,16 @@ class FitSpec:
         kwargs = dict(shared=self.shared, priors=self.priors, start=self.start, **self.options)
         kwargs.update(overrides)
         return fit_return_map(self.data, self.params, self.free, **kwargs)
+
+    def posterior(self, **overrides):
+        """`sample_posterior` with this file's arguments (keywords override them)."""
+        from .posterior import sample_posterior
+
+        solver = {k: v for k, v in self.options.items() if k in ("rtol", "atol", "max_steps")}
+        kwargs = dict(free=self.free, shared=self.shared, priors=self.priors, start=self.start)
+        kwargs.update(bounds=self.bounds, **solver)
+        kwargs.update(overrides)
+        return sample_posterior(self.data, self.params, **kwargs)
 
 
 def _params_from(table: dict, where: str) -> Params:
@@ -154,6 +170,11 @@ def load_fit_file(path: str | os.PathLike) -> FitSpec:
         if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
             raise DataFileError(f"{path}: priors.{key} must be [mean, sd], got {value!r}")
         priors[key] = (float(value[0]), float(value[1]))
+    bounds = {}
+    for key, value in _table(spec, "bounds", path).items():
+        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
+            raise DataFileError(f"{path}: bounds.{key} must be [low, high], got {value!r}")
+        bounds[key] = (float(value[0]), float(value[1]))
     start = {}
     for key, value in _table(spec, "start", path).items():
         if not _is_number(value):
@@ -164,4 +185,4 @@ def load_fit_file(path: str | os.PathLike) -> FitSpec:
     if set(options) - allowed:
         raise DataFileError(f"{path}: [fit] accepts {sorted(allowed)}, got {sorted(options)}")
     title = spec.get("title", os.path.basename(folder))
-    return FitSpec(path, str(title), data, params, free, shared, priors, start, options)
+    return FitSpec(path, str(title), data, params, free, shared, priors, start, options, bounds)
