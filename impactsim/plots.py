@@ -247,3 +247,78 @@ def _log_spaced(values) -> bool:
         return False
     ratios = values[1:] / values[:-1]
     return bool(np.allclose(ratios, ratios[0], rtol=1e-6) and abs(ratios[0] - 1) > 1e-9)
+
+
+def plot_corner(posterior, path=None, title: str = ""):
+    """A corner plot of a `Posterior`: each parameter's marginal on the diagonal, each pair's
+    draws below it, with the least-squares optimum and its one-sigma covariance ellipse (the
+    Gaussian picture the draws correct) and the divergent transitions' draws in red.
+
+    A positive parameter whose draws span more than a decade is drawn on a log axis (delta
+    where the data cannot see it).
+
+    **Arguments:**
+
+    - `posterior`: an `impactsim.Posterior`.
+    - `path`, `title`: as for `plot_trajectory`.
+    """
+    names = posterior.names
+    k = len(names)
+    flat = np.asarray(posterior.draws).reshape(-1, k)
+    divergent = np.asarray(posterior.divergent).ravel()
+    best = np.asarray(posterior.fit.best)
+    cov = np.asarray(posterior.fit.covariance)
+    logs = [bool(np.all(flat[:, i] > 0) and np.ptp(np.log10(flat[:, i])) > 1) for i in range(k)]
+    fig = Figure(figsize=(2.3 * k + 0.6, 2.3 * k + 0.4))
+    axes = np.atleast_2d(fig.subplots(k, k, squeeze=False))
+    for row in range(k):
+        for col in range(k):
+            ax = axes[row, col]
+            if col > row:
+                ax.set_visible(False)
+                continue
+            x = np.log10(flat[:, col]) if logs[col] else flat[:, col]
+            if row == col:
+                ax.hist(x, bins=40, color="C0", histtype="stepfilled", alpha=0.6)
+                ax.axvline(np.log10(best[col]) if logs[col] else best[col], color="k", lw=1)
+                ax.set_yticks([])
+            else:
+                y = np.log10(flat[:, row]) if logs[row] else flat[:, row]
+                ax.plot(x[~divergent], y[~divergent], ".", ms=1.5, alpha=0.3, color="C0")
+                if divergent.any():
+                    ax.plot(x[divergent], y[divergent], ".", ms=3, color="red")
+                if not (logs[row] or logs[col]) and np.all(
+                    np.isfinite(cov[[col, row]][:, [col, row]])
+                ):
+                    _ellipse(ax, best[[col, row]], cov[np.ix_([col, row], [col, row])])
+                ax.plot(
+                    np.log10(best[col]) if logs[col] else best[col],
+                    np.log10(best[row]) if logs[row] else best[row],
+                    "k+",
+                    ms=10,
+                )
+            if row == k - 1:
+                ax.set_xlabel(f"log10 {names[col]}" if logs[col] else names[col])
+            else:
+                ax.set_xticklabels([])
+            if col == 0 and row > 0:
+                ax.set_ylabel(f"log10 {names[row]}" if logs[row] else names[row])
+            elif col > 0:
+                ax.set_yticklabels([])
+    rhat = ", ".join(f"{n} {float(r):.3f}" for n, r in zip(names, np.asarray(posterior.rhat)))
+    fig.suptitle(
+        (title or "posterior (NUTS); + and ellipse: least squares")
+        + f"\nR-hat: {rhat}; {posterior.divergences} divergences",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
+def _ellipse(ax, centre, cov):
+    """The one-sigma ellipse of a 2x2 covariance around `centre`."""
+    values, vectors = np.linalg.eigh(cov)
+    angle = np.linspace(0, 2 * np.pi, 100)
+    circle = np.stack([np.cos(angle), np.sin(angle)])
+    points = vectors @ (np.sqrt(np.clip(values, 0, None))[:, None] * circle)
+    ax.plot(centre[0] + points[0], centre[1] + points[1], "k-", lw=0.8)
