@@ -11,5 +11,10 @@ test_benchmark_runs = benchmark_test(
         ("bench_startup.py", "--only import,compile --repeats 1 --n 8", "XLA compile"),
         ("bench_fit_program.py", "--repeats 1 --generator package", "residuals + Jacobian"),
         ("bench_fit.py", "--warm 1 --scipy-evaluations 2", "scipy least_squares"),
+        (
+            "bench_posterior.py",
+            "--warmup 20 --draws 10 --chains 2 --walkers 8 --emcee-steps 20",
+            "ESS/s, NUTS / emcee",
+        ),
     ]
 )
