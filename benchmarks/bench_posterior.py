@@ -42,14 +42,11 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     import emcee
-    import jax
     import jax.numpy as jnp
 
     import impactsim  # noqa: F401  (float64)
     from impactsim._inference.fitfile import load_fit_file
-    from impactsim._inference.posterior import _coordinates, chain_rows
-    from impactsim._inference.problem import _build_problem
-    from impactsim._solver.options import solver_options
+    from impactsim._inference.posterior import _coordinates, log_density_values
 
     spec = load_fit_file(ROOT / "fits" / args.fit / "fit.toml")
     free = tuple(args.free.split(","))
@@ -73,29 +70,15 @@ def main(argv=None) -> None:
         f"CPU {total_cpu:.1f} s, the fit included): {ess_nuts / post.seconds:.2f} ESS/s"
     )
 
-    problem = _build_problem(
-        spec.data, spec.params, free, spec.shared, spec.priors, solver_options(None), 1e-8, 200
-    )
+    # the density of the posterior just sampled (its problem and coordinates), no gradient
+    problem = post.fit._problem
     coordinates = _coordinates(problem, bounds)
-    arrays = problem.arrays()[0]
-    structure = (problem.statics, problem.opts, problem.driven)
-    k_pad = -(-len(free) // 4) * 4
-
-    @jax.jit
-    def log_prob(W):
-        r = chain_rows(W, arrays, coordinates, structure, k_pad)
-        value = -0.5 * jnp.sum(r**2, axis=1) + jax.vmap(coordinates.log_prior)(W)
-        inside = jnp.all(jnp.abs(jax.vmap(coordinates.z)(W)) < 30.0, axis=1)
-        return jnp.where(inside & jnp.isfinite(value), value, -jnp.inf)
-
+    log_prob = log_density_values(problem, coordinates)
     k = len(free)
-    draws = np.asarray(post.draws).reshape(-1, k)
-    z = np.where(np.isinf(np.asarray(coordinates.upper)), np.log(draws), 0.0)
-    z = np.where(np.isfinite(np.asarray(coordinates.upper)), np.log(draws / (1 - draws)), z)
+    w = coordinates.from_natural(np.asarray(post.draws).reshape(-1, k))
     rng = np.random.default_rng(0)
     # in the bulk: NUTS's draws, jittered by 1 % of their spread (a short run repeats draws,
     # and emcee refuses walkers that are not linearly independent)
-    w = coordinates.w(z)
     start = w[rng.choice(len(w), args.walkers, replace=len(w) < args.walkers)]
     start = start + 0.01 * (w.std(axis=0) + 1e-6) * rng.standard_normal(start.shape)
     t0 = time.perf_counter()  # compiled for the whole ensemble and for the half that each

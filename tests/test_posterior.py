@@ -22,7 +22,13 @@ from impactsim import plots
 from impactsim._inference.coordinates import _natural
 from impactsim._inference.fitfile import load_fit_file
 from impactsim._inference.nuts import run_chains, shrunk_covariance, transition_program
-from impactsim._inference.posterior import _coordinates, _log_density, log_jacobian
+from impactsim._inference.posterior import (
+    Coordinates,
+    _coordinates,
+    _log_density,
+    log_density_values,
+    log_jacobian,
+)
 from impactsim._inference.problem import _build_problem, _residuals
 
 FITS = Path(__file__).parents[1] / "fits"
@@ -150,6 +156,24 @@ def test_log_density_against_chi2_and_finite_differences(water):
     # past the coordinates' clip: no density, and no NaN
     far_value, far_grad = jax.jit(jax.vmap(density))(jnp.array([[1.5, -40.0]]))
     assert float(far_value[0]) == -np.inf and np.all(np.asarray(far_grad) == 0)
+    # the gradient-free density (the benchmark's baseline) is the same density
+    values_only = log_density_values(problem, _coordinates(problem, {}))
+    assert np.allclose(np.asarray(values_only(points)), np.asarray(values), rtol=1e-12)
+    assert float(values_only(jnp.array([[1.5, -40.0]]))[0]) == -np.inf
+
+
+def test_coordinates_from_natural_inverts_the_map():
+    """Natural values back to the sampler's w, for a bounded entry (delta, log-uniform
+    between bounds), one in (0, 1) (eps) and one on (0, inf) (Vt)."""
+    coordinates = Coordinates(
+        bounded=jnp.array([True, False, False]),
+        low=jnp.array([math.log(1e-9), 0.0, 0.0]),
+        high=jnp.array([math.log(1e-3), 0.0, 0.0]),
+        upper=jnp.array([jnp.inf, 1.0, jnp.inf]),
+    )
+    w = np.array([[-2.0, 1.5, math.log(0.25)], [3.0, -0.5, 2.0]])
+    natural = np.asarray(_natural(jax.vmap(coordinates.z)(jnp.asarray(w)), coordinates.upper))
+    assert np.allclose(coordinates.from_natural(natural), w, rtol=1e-9, atol=1e-9)
 
 
 @pytest.fixture(scope="module")

@@ -90,11 +90,7 @@ def fit_return_map(
     solver = solver_options(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     problem = _build_problem(data, params, free, shared, priors, solver, tol, fit_steps)
     problem.loss, problem.f_scale = loss, float(f_scale)
-    start_values = {}
-    for e, name in enumerate(problem.names):
-        set_name = problem.entry_sets[e][0]
-        start_values[name] = float(getattr(problem.params[set_name], problem.entry_field[e]))
-    z0 = problem.z_start(start_values, start)
+    z0 = problem.z_start(problem.base_values(), start)
     result = _finish(problem, problem.solve(z0), z0)
     if profiles == "auto":
         profiles = tuple(n for n, f in zip(problem.names, problem.entry_field) if f == "delta")

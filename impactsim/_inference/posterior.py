@@ -72,6 +72,13 @@ class Coordinates(eqx.Module):
         u = np.clip((z - np.asarray(self.low)) / np.where(self.bounded, span, 1.0), 1e-6, 1 - 1e-6)
         return np.where(np.asarray(self.bounded), np.log(u / (1 - u)), z)
 
+    def from_natural(self, p: np.ndarray) -> np.ndarray:
+        """w (host) at natural values p (..., k): the inverse of `_natural`, then of z."""
+        upper = np.asarray(self.upper)
+        z = np.where(np.isinf(upper), np.log(np.maximum(p, 1e-300)), p)
+        u = np.clip(p / np.where(np.isfinite(upper), upper, 1.0), 1e-300, 1 - 1e-16)
+        return self.w(np.where(np.isfinite(upper), np.log(u / (1 - u)), z))
+
     def log_prior(self, w):
         """The prior's ln density in w, beyond the Gaussian priors' rows of chi^2: flat in
         z between bounds (times dz/dw), else flat in p (times |dp/dz|)."""
@@ -92,6 +99,30 @@ def chain_rows(W, arrays, coordinates: Coordinates, structure, k_pad: int):
     E_n = jnp.broadcast_to(arrays.E_n, shape).ravel()
     model = bounce_batch(flat, E_n, statics, opts).reshape(c, -1)
     return jax.vmap(residual_rows, (0, 0, None))(model, Z, arrays)
+
+
+def _value(W, r, coordinates: Coordinates):
+    """Each chain's ln posterior from its residual rows r, -chi^2 / 2 plus the other
+    priors' ln density, and whether it counts: inside the coordinates' clip and finite."""
+    value = -0.5 * jnp.sum(r**2, axis=1) + jax.vmap(coordinates.log_prior)(W)
+    inside = jnp.all(jnp.abs(jax.vmap(coordinates.z)(W)) < Z_LIMIT, axis=1)
+    return value, inside & jnp.isfinite(value)
+
+
+def log_density_values(problem, coordinates: Coordinates):
+    """The jitted ln posterior `W (chains, k) -> (chains,)`, no gradient, -inf where it
+    does not count: the sampler's density for a gradient-free sampler of the same
+    posterior (`benchmarks/bench_posterior.py`)."""
+    arrays = problem.arrays()[0]
+    structure = (problem.statics, problem.opts, problem.driven)
+    k_pad = len(problem.z_start(problem.base_values()))
+
+    @jax.jit
+    def values(W):
+        value, ok = _value(W, chain_rows(W, arrays, coordinates, structure, k_pad), coordinates)
+        return jnp.where(ok, value, -jnp.inf)
+
+    return values
 
 
 def _log_density(args, coordinates: Coordinates, k_pad: int):
@@ -120,11 +151,9 @@ def _log_density(args, coordinates: Coordinates, k_pad: int):
             return jax.jvp(lambda W: rows(W, arrays, coordinates), (W,), (t,))
 
         r, dr = jax.vmap(jvp, out_axes=(None, 0))(basis)
-        log_prior, d_log_prior = jax.vmap(jax.value_and_grad(coordinates.log_prior))(W)
-        value = -0.5 * jnp.sum(r**2, axis=1) + log_prior
-        grad = -jnp.einsum("jcr,cr->cj", dr, r) + d_log_prior
-        inside = jnp.all(jnp.abs(jax.vmap(coordinates.z)(W)) < Z_LIMIT, axis=1)
-        ok = inside & jnp.isfinite(value) & jnp.all(jnp.isfinite(grad), axis=1)
+        value, ok = _value(W, r, coordinates)
+        grad = -jnp.einsum("jcr,cr->cj", dr, r) + jax.vmap(jax.grad(coordinates.log_prior))(W)
+        ok = ok & jnp.all(jnp.isfinite(grad), axis=1)
         return jnp.where(ok, value, -jnp.inf), jnp.where(ok[:, None], grad, 0.0)
 
     # the arrays are arguments, not closed over: a custom vmap takes no tracers by closure
@@ -212,11 +241,7 @@ def sample_posterior(
             "have none: give ReturnMap(..., sigma=...)"
         )
     coordinates = _coordinates(problem, bounds)
-    defaults = {
-        name: float(getattr(problem.params[problem.entry_sets[e][0]], problem.entry_field[e]))
-        for e, name in enumerate(problem.names)
-    }
-    z0 = problem.z_start(defaults, start)
+    z0 = problem.z_start(problem.base_values(), start)
     solution = problem.solve(z0)
     fit = _finish(problem, solution, z0)
     k, k_pad = len(problem.names), len(z0)

@@ -234,6 +234,14 @@ class _Problem(AbstractFitProblem):
             fitted[s] = self.params[s].replace(**changes)
         return fitted, model_by_set
 
+    def base_values(self) -> dict[str, float]:
+        """Each free entry's value in the base `Params` (of the first set it acts on): the
+        start of a fit where none is given."""
+        return {
+            name: float(getattr(self.params[self.entry_sets[e][0]], self.entry_field[e]))
+            for e, name in enumerate(self.names)
+        }
+
     def weights(self, s: str) -> np.ndarray:
         rm = self.data[s]
         if rm.sigma is not None:
