@@ -164,16 +164,34 @@ def test_log_density_against_chi2_and_finite_differences(water):
 
 def test_coordinates_from_natural_inverts_the_map():
     """Natural values back to the sampler's w, for a bounded entry (delta, log-uniform
-    between bounds), one in (0, 1) (eps) and one on (0, inf) (Vt)."""
-    coordinates = Coordinates(
+    between bounds), one in (0, 1) (eps) and one on (0, inf) (Vt), the two sheared along
+    the first; the shear is the regression of a covariance, and leaves the prior's
+    density alone (dz/dw triangular: its determinant is the logistic's alone)."""
+    plain = Coordinates(
         bounded=jnp.array([True, False, False]),
         low=jnp.array([math.log(1e-9), 0.0, 0.0]),
         high=jnp.array([math.log(1e-3), 0.0, 0.0]),
         upper=jnp.array([jnp.inf, 1.0, jnp.inf]),
+        shear=jnp.zeros((3, 3)),
+        centre=jnp.zeros(3),
     )
+    covariance = np.array([[4.0, -0.2, 0.3], [-0.2, 0.02, -0.01], [0.3, -0.01, 0.05]])
+    coordinates = plain.sheared(covariance, np.array([math.log(1e-6), 1.5, -1.4]))
+    assert np.allclose(np.asarray(coordinates.shear)[1:, 0], [-0.05, 0.075], rtol=1e-14)
     w = np.array([[-2.0, 1.5, math.log(0.25)], [3.0, -0.5, 2.0]])
-    natural = np.asarray(_natural(jax.vmap(coordinates.z)(jnp.asarray(w)), coordinates.upper))
+    z = jax.vmap(coordinates.z)(jnp.asarray(w))
+    natural = np.asarray(_natural(z, coordinates.upper))
     assert np.allclose(coordinates.from_natural(natural), w, rtol=1e-9, atol=1e-9)
+    dz_dw = np.asarray(jax.jacfwd(coordinates.z)(jnp.asarray(w[0])))
+    logistic = np.asarray(jax.jacfwd(plain.z)(jnp.asarray(w[0])))[0, 0]
+    assert np.linalg.det(dz_dw) == pytest.approx(logistic, rel=1e-12)
+    # the same point's prior density in either coordinates
+    w_plain = plain.w(np.asarray(z))
+    assert np.allclose(
+        np.asarray(jax.vmap(coordinates.log_prior)(jnp.asarray(w))),
+        np.asarray(jax.vmap(plain.log_prior)(jnp.asarray(w_plain))),
+        rtol=1e-12,
+    )
 
 
 @pytest.fixture(scope="module")

@@ -55,22 +55,56 @@ def log_jacobian(z, hi):
 
 
 class Coordinates(eqx.Module):
-    """The sampler's coordinates w of the k free entries: z = w, or, between bounds,
-    z = low + (high - low) sigmoid(w) (z = ln p, the prior flat in z: log-uniform in p)."""
+    """The sampler's coordinates w of the k free entries. Between bounds,
+    z = low + (high - low) sigmoid(w) (z = ln p, the prior flat in z: log-uniform in p); the
+    other entries are sheared along the bounded ones, z = w + shear (z_bounded - centre).
+
+    Why the shear: where the data leave a bounded parameter open (delta in water), the
+    others trade off against it linearly in z along a ridge that runs into the bounds; in
+    w the logistic map bends that straight ridge into an S that no mass matrix follows
+    (R-hat ~1.05 and divergences at both ends). Sheared by the ridge's slope, the others
+    move across it and the bounded one along it. The map is unit-triangular past the
+    logistic, so the prior's density gains nothing from it."""
 
     bounded: Bool[Array, " free"]
     low: Float[Array, " free"]  # ln of the lower bound (where bounded)
     high: Float[Array, " free"]
     upper: Float[Array, " free"]  # each entry's upper bound (`coordinates._upper`)
+    shear: Float[Array, "free free"]  # d z_other / d z_bounded along the ridge; 0 elsewhere
+    centre: Float[Array, " free"]  # z of the bounded entries where the shear is 0
+
+    def _along(self, w):
+        """z of the bounded entries, the centre elsewhere."""
+        return jnp.where(
+            self.bounded, self.low + (self.high - self.low) * jax.nn.sigmoid(w), self.centre
+        )
 
     def z(self, w):
-        return jnp.where(self.bounded, self.low + (self.high - self.low) * jax.nn.sigmoid(w), w)
+        along = self._along(w)
+        return jnp.where(self.bounded, along, w + self.shear @ (along - self.centre))
 
     def w(self, z: np.ndarray) -> np.ndarray:
-        """The inverse map (host), clipped just inside the bounds."""
-        span = np.asarray(self.high) - np.asarray(self.low)
-        u = np.clip((z - np.asarray(self.low)) / np.where(self.bounded, span, 1.0), 1e-6, 1 - 1e-6)
-        return np.where(np.asarray(self.bounded), np.log(u / (1 - u)), z)
+        """The inverse map (host; z of shape (..., k)), clipped just inside the bounds."""
+        bounded, low = np.asarray(self.bounded), np.asarray(self.low)
+        span = np.asarray(self.high) - low
+        u = np.clip((z - low) / np.where(bounded, span, 1.0), 1e-6, 1 - 1e-6)
+        along = np.where(bounded, low + span * u, np.asarray(self.centre))
+        other = z - (along - np.asarray(self.centre)) @ np.asarray(self.shear).T
+        return np.where(bounded, np.log(u / (1 - u)), other)
+
+    def sheared(self, covariance: np.ndarray, z_best: np.ndarray) -> Coordinates:
+        """These coordinates sheared by the regression of the other entries on the bounded
+        ones in `covariance` (of z, the optimum's Laplace covariance), centred at
+        `z_best`: the ridge's slope where the data leave the bounded ones open."""
+        b = np.asarray(self.bounded)
+        shear = np.zeros_like(covariance)
+        if b.any() and not b.all():
+            cov_bb = covariance[np.ix_(b, b)]
+            shear[np.ix_(~b, b)] = covariance[np.ix_(~b, b)] @ np.linalg.inv(cov_bb)
+        centre = np.where(b, z_best, 0.0)
+        return eqx.tree_at(
+            lambda c: (c.shear, c.centre), self, (jnp.asarray(shear), jnp.asarray(centre))
+        )
 
     def from_natural(self, p: np.ndarray) -> np.ndarray:
         """w (host) at natural values p (..., k): the inverse of `_natural`, then of z."""
@@ -245,14 +279,10 @@ def sample_posterior(
     solution = problem.solve(z0)
     fit = _finish(problem, solution, z0)
     k, k_pad = len(problem.names), len(z0)
-    w_best = coordinates.w(np.asarray(solution.z)[:k])
-    # the optimum's Jacobian in w (z depends on w entry by entry)
-    dz_dw = np.asarray(
-        jax.vmap(jax.grad(lambda w, i: coordinates.z(w)[i]), (None, 0))(
-            jnp.asarray(w_best), jnp.arange(k)
-        )
-    )
-    J = np.asarray(solution.jacobian)[:, :k] @ dz_dw.T
+    z_best, J_z = np.asarray(solution.z)[:k], np.asarray(solution.jacobian)[:, :k]
+    coordinates = coordinates.sheared(_starting_covariance(J_z), z_best)
+    w_best = coordinates.w(z_best)
+    J = J_z @ np.asarray(jax.jacfwd(coordinates.z)(jnp.asarray(w_best)))  # the Jacobian in w
     r = np.asarray(solution.residuals)
     cov_w = _starting_covariance(J)
 
@@ -336,7 +366,9 @@ def _coordinates(problem, bounds) -> Coordinates:
                 "puts infinite mass where the data are silent"
             )
     upper = np.array([_upper(f) for f in fields])
-    return Coordinates(*(jnp.asarray(a) for a in (bounded, low, high, upper)))
+    k = len(names)
+    shear, centre = np.zeros((k, k)), np.zeros(k)  # unsheared until `Coordinates.sheared`
+    return Coordinates(*(jnp.asarray(a) for a in (bounded, low, high, upper, shear, centre)))
 
 
 def _transition(args, coordinates: Coordinates, k_pad: int, max_doublings: int):
