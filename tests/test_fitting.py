@@ -223,7 +223,12 @@ def test_a_global_fit_without_sigma_weighs_every_point_alike(clean_maps):
     unknown = fit_return_map(bare, *args, shared=("eps",), profiles=())
     assert not unknown.absolute_sigma and known.absolute_sigma
     for name in known.names:
-        assert unknown.values[name] == pytest.approx(known.values[name], rel=1e-7)
+        # the same optimum, to what the stopping rule can tell apart: both fits stop at the
+        # simulator's own noise floor (residual_noise), where on one CPU the two weightings
+        # stopped 3e-6 of a standard error apart (rel 3e-7); a scale per set, each set's mean
+        # energy, moves them by 0.9-1.5 standard errors
+        shift = abs(unknown.values[name] - known.values[name])
+        assert shift <= 1e-4 * known.stderr[name]
         scaled = known.stderr[name] * math.sqrt(known.redchi)
         assert unknown.stderr[name] == pytest.approx(scaled, rel=1e-5)
     with pytest.raises(ValueError, match="every data set has sigma or none"):
