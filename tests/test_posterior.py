@@ -219,6 +219,23 @@ def test_water_posterior_agrees_with_least_squares(water_posterior):
         assert abs(post.median(name) - value) < 0.25 * err, post.report()
 
 
+def test_water_posterior_with_delta_open(water):
+    """The shipped water fit as it stands (eps, Vt, delta free; delta log-uniform in
+    [1e-9, 1e-3] m), SYNTHETIC data: the data leave delta open along a ridge straight in
+    ln delta, which the sheared coordinates follow. The chains agree, few diverge, and the
+    posterior shows what the data say: delta over some four decades of its prior's six,
+    traded against eps (the viscous loss that a smaller delta adds, a larger eps removes)."""
+    post = water.posterior(progress=False)  # as `impactsim posterior` runs it: 4 x (400 + 600)
+    assert post.names == ("eps", "Vt", "delta")
+    assert np.all(np.asarray(post.rhat) < 1.01), post.report()
+    assert np.all(np.asarray(post.ess_bulk) > 300), post.report()
+    assert post.divergences <= 24, post.report()  # 1 % of the draws
+    lo, hi = post.interval("delta", 0.9)
+    assert math.log10(hi / lo) > 3.5, post.report()
+    ln_delta = np.log(post.samples["delta"]).ravel()
+    assert np.corrcoef(post.samples["eps"].ravel(), ln_delta)[0, 1] < -0.9
+
+
 def test_posterior_outputs(water_posterior, tmp_path):
     """The report names every parameter; the xarray view has ArviZ's (chain, draw)
     dimensions; the corner plot is written."""
