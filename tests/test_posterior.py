@@ -236,6 +236,27 @@ def test_water_posterior_with_delta_open(water):
     assert np.corrcoef(post.samples["eps"].ravel(), ln_delta)[0, 1] < -0.9
 
 
+def test_oil_posterior_of_delta_agrees_with_its_profile():
+    """The shipped 10 mPa s oil (eps, Vt, delta free), SYNTHETIC data: delta is identified
+    but not Gaussian (the Vt-delta banana), so its 68 % credible interval is set beside the
+    likelihood-ratio profile's (chi^2 - chi^2_min <= 1, the other two refitted along it).
+    Each end within 0.2 of the profile's half-width in ln delta: the quantiles' Monte Carlo
+    error at ~1000 effective draws is ~0.04 of it, and the log-uniform prior's volume
+    shifts the credible interval slightly from the likelihood's."""
+    oil = load_fit_file(FITS / "silicone-oil" / "fit.toml")
+    post = oil.posterior(progress=False)
+    assert np.all(np.asarray(post.rhat) < 1.01), post.report()
+    assert post.divergences <= 24, post.report()
+    profile = post.fit.profile("delta")
+    p_lo, p_hi = (math.log(v) for v in profile.interval)
+    c_lo, c_hi = (math.log(v) for v in post.interval("delta"))
+    half = (p_hi - p_lo) / 2
+    assert abs(c_lo - p_lo) < 0.2 * half and abs(c_hi - p_hi) < 0.2 * half, (
+        post.report(),
+        profile.describe(),
+    )
+
+
 def test_posterior_outputs(water_posterior, tmp_path):
     """The report names every parameter; the xarray view has ArviZ's (chain, draw)
     dimensions; the corner plot is written."""

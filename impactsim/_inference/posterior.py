@@ -274,13 +274,13 @@ def sample_posterior(
             "a posterior needs every point's sigma (the likelihood's scale); these data "
             "have none: give ReturnMap(..., sigma=...)"
         )
-    coordinates = _coordinates(problem, bounds)
+    _coordinates(problem, bounds)  # an improper prior refused before the fit runs
     z0 = problem.z_start(problem.base_values(), start)
     solution = problem.solve(z0)
     fit = _finish(problem, solution, z0)
     k, k_pad = len(problem.names), len(z0)
     z_best, J_z = np.asarray(solution.z)[:k], np.asarray(solution.jacobian)[:, :k]
-    coordinates = coordinates.sheared(_starting_covariance(J_z), z_best)
+    coordinates = sampler_coordinates(problem, bounds, z_best, J_z)
     w_best = coordinates.w(z_best)
     J = J_z @ np.asarray(jax.jacfwd(coordinates.z)(jnp.asarray(w_best)))  # the Jacobian in w
     r = np.asarray(solution.residuals)
@@ -369,6 +369,13 @@ def _coordinates(problem, bounds) -> Coordinates:
     k = len(names)
     shear, centre = np.zeros((k, k)), np.zeros(k)  # unsheared until `Coordinates.sheared`
     return Coordinates(*(jnp.asarray(a) for a in (bounded, low, high, upper, shear, centre)))
+
+
+def sampler_coordinates(problem, bounds, z_best: np.ndarray, J_z: np.ndarray) -> Coordinates:
+    """The sampler's coordinates for a fit with its optimum z_best and the Jacobian J_z of
+    its residuals there: the bounded ones' logistic map, the others sheared along them by
+    the Laplace covariance (`Coordinates.sheared`)."""
+    return _coordinates(problem, bounds).sheared(_starting_covariance(J_z), z_best)
 
 
 def _transition(args, coordinates: Coordinates, k_pad: int, max_doublings: int):
