@@ -317,19 +317,14 @@ def sample_posterior(
     )
     z = np.asarray(jax.vmap(coordinates.z)(jnp.asarray(run["position"].reshape(-1, k))))
     natural = _natural_np(z, np.asarray(coordinates.upper)).reshape(run["position"].shape)
+    kept = ("logdensity", "divergent", "steps", "step_size", "inverse_mass")
+    timings = ("seconds", "cpu_seconds", "first_seconds")
     return Posterior.from_draws(
         names=problem.names,
         fields=problem.entry_field,
         draws=natural,
-        logdensity=run["logdensity"],
-        divergent=run["divergent"],
-        steps=run["steps"],
-        step_size=run["step_size"],
-        inverse_mass=run["inverse_mass"],
-        seconds=run["seconds"],
-        cpu_seconds=run["cpu_seconds"],
-        first_seconds=run["first_seconds"],
         fit=fit,
+        **{key: run[key] for key in kept + timings},
     )
 
 
