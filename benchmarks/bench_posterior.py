@@ -50,7 +50,7 @@ def main(argv=None) -> None:
 
     spec = load_fit_file(ROOT / "fits" / args.fit / "fit.toml")
     free = tuple(args.free.split(","))
-    bounds = {k: v for k, v in spec.bounds.items() if k in free}
+    bounds = {k: v for k, v in spec.bounds.items() if k.split("[")[0] in free}  # or a label
     print(f"posterior of {', '.join(free)} from fits/{args.fit} (SYNTHETIC data)")
 
     cpu, wall = time.process_time(), time.perf_counter()

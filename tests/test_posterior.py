@@ -162,6 +162,40 @@ def test_log_density_against_chi2_and_finite_differences(water):
     assert float(values_only(jnp.array([[1.5, -40.0]]))[0]) == -np.inf
 
 
+def test_log_density_through_the_shear(water):
+    """eps, Vt and delta free, delta between bounds and the other two sheared along it:
+    the density is -chi^2/2 of the residuals at z(w), plus ln |dp/dz| of eps and Vt at
+    their sheared z and ln of the logistic's slope for delta (the shear's determinant is
+    1); its gradient, through the shear, matches central differences of the value."""
+    free = ("eps", "Vt", "delta")
+    problem = _build_problem(
+        water.data, water.params, free, None, water.priors, im.SolverOptions(), 1e-8, 200
+    )
+    arrays = problem.arrays()[0]
+    args = (arrays, problem.statics, problem.opts, problem.driven)
+    covariance = np.array([[0.02, -0.01, -0.2], [-0.01, 0.05, 0.3], [-0.2, 0.3, 4.0]])
+    z_best = np.array([1.5, math.log(0.25), math.log(1e-6)])
+    coordinates = _coordinates(problem, {"delta": (1e-9, 1e-3)}).sheared(covariance, z_best)
+    assert np.all(np.asarray(coordinates.shear)[:2, 2] != 0)
+    density = _log_density(args, coordinates, 4)
+    w = jnp.array([1.4, math.log(0.27), -0.8])
+    h = 1e-4
+    points = jnp.concatenate([w[None], w + h * jnp.eye(3), w - h * jnp.eye(3)])
+    values, grads = jax.jit(jax.vmap(density))(points)
+    z = coordinates.z(w)
+    r = jax.jit(lambda z: _residuals(z, args))(jnp.zeros(4).at[:3].set(z))
+    s = float(jax.nn.sigmoid(w[2]))
+    expected = (
+        -0.5 * float(jnp.sum(r**2))
+        + float(jnp.sum(log_jacobian(z[:2], arrays.upper[:2])))
+        + math.log(s * (1 - s))
+    )
+    assert float(values[0]) == pytest.approx(expected, rel=1e-9)
+    numeric = (np.asarray(values[1:4]) - np.asarray(values[4:7])) / (2 * h)
+    scale = np.abs(numeric).max()
+    assert np.allclose(np.asarray(grads[0]), numeric, rtol=1e-4, atol=1e-4 * scale)
+
+
 def test_coordinates_from_natural_inverts_the_map():
     """Natural values back to the sampler's w, for a bounded entry (delta, log-uniform
     between bounds), one in (0, 1) (eps) and one on (0, inf) (Vt), the two sheared along

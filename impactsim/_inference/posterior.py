@@ -14,7 +14,9 @@ or else, for a parameter with a bounded range (eps in (0, 1)), a flat prior on t
 A positive parameter with neither is refused: a flat prior on (0, inf) or on ln p would put
 infinite mass where the data are silent (delta -> inf in water, no viscous loss at all).
 The sampler moves in the fit's z, except that a parameter between bounds moves in
-w = logit((ln p - ln low) / (ln high - ln low)), so that no chain meets a wall.
+w = logit((ln p - ln low) / (ln high - ln low)), so that no chain meets a wall, and the
+others are sheared along it by their regression at the optimum (`Coordinates`), so that a
+ridge straight in ln p stays straight.
 
 blackjax, not numpyro: blackjax is a library of kernels over plain log-density functions,
 so the package hands it its own compiled density and gradient; numpyro would want the
@@ -37,6 +39,7 @@ from .._compile import aot
 from .._model.params import Params
 from .._solver.options import SolverOptions, solver_options
 from .coordinates import Z_LIMIT, Prior, _natural_np, _upper
+from .fit_problem import ENTRY_BUCKET
 from .fit_result import _finish
 from .fitting import DEFAULT_FREE
 from .nuts import run_chains, transition_program
@@ -100,7 +103,8 @@ class Coordinates(eqx.Module):
         shear = np.zeros_like(covariance)
         if b.any() and not b.all():
             cov_bb = covariance[np.ix_(b, b)]
-            shear[np.ix_(~b, b)] = covariance[np.ix_(~b, b)] @ np.linalg.inv(cov_bb)
+            # cov_ub cov_bb^-1, by a solve: several bounded entries may be near collinear
+            shear[np.ix_(~b, b)] = np.linalg.solve(cov_bb, covariance[np.ix_(b, ~b)]).T
         centre = np.where(b, z_best, 0.0)
         return eqx.tree_at(
             lambda c: (c.shear, c.centre), self, (jnp.asarray(shear), jnp.asarray(centre))
@@ -149,7 +153,7 @@ def log_density_values(problem, coordinates: Coordinates):
     posterior (`benchmarks/bench_posterior.py`)."""
     arrays = problem.arrays()[0]
     structure = (problem.statics, problem.opts, problem.driven)
-    k_pad = len(problem.z_start(problem.base_values()))
+    k_pad = -(-len(problem.names) // ENTRY_BUCKET) * ENTRY_BUCKET
 
     @jax.jit
     def values(W):
@@ -288,9 +292,9 @@ def sample_posterior(
 
     rng = np.random.default_rng(seed)
     position = w_best[None, :] + (np.linalg.cholesky(cov_w) @ rng.standard_normal((k, chains))).T
-    position = np.where(
-        np.asarray(coordinates.bounded), position, np.clip(position, -Z_LIMIT + 1, Z_LIMIT - 1)
-    )
+    # inside the clip in z, where the density is defined (sheared, z is not w)
+    z_start = np.asarray(jax.vmap(coordinates.z)(jnp.asarray(position)))
+    position = coordinates.w(np.clip(z_start, -Z_LIMIT + 1, Z_LIMIT - 1))
     # the chains' first density and gradient from the optimum's Jacobian (Gauss-Newton):
     # exact from their first move on, so no second compiled program holds the gradient
     r_start = r[None, :] + (position - w_best) @ J.T
