@@ -84,6 +84,16 @@ class FitSpec:
         return sample_posterior(self.data, self.params, **kwargs)
 
 
+def _number_pairs(spec: dict, name: str, form: str, path) -> dict[str, tuple[float, float]]:
+    """The table `name` of `[a, b]` number pairs by key (priors, bounds)."""
+    pairs = {}
+    for key, value in _table(spec, name, path).items():
+        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
+            raise DataFileError(f"{path}: {name}.{key} must be {form}, got {value!r}")
+        pairs[key] = (float(value[0]), float(value[1]))
+    return pairs
+
+
 def _params_from(table: dict, where: str) -> Params:
     if not isinstance(table, dict):
         raise DataFileError(f"{where} must be a table of parameter values")
@@ -165,16 +175,8 @@ def load_fit_file(path: str | os.PathLike) -> FitSpec:
             own = _table(table, "params", where)
             params[name] = _params_from({**base, **own}, where + ".params")
     shared = _names(spec["shared"], f"{path}: shared") if "shared" in spec else None
-    priors = {}
-    for key, value in _table(spec, "priors", path).items():
-        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
-            raise DataFileError(f"{path}: priors.{key} must be [mean, sd], got {value!r}")
-        priors[key] = (float(value[0]), float(value[1]))
-    bounds = {}
-    for key, value in _table(spec, "bounds", path).items():
-        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
-            raise DataFileError(f"{path}: bounds.{key} must be [low, high], got {value!r}")
-        bounds[key] = (float(value[0]), float(value[1]))
+    priors = _number_pairs(spec, "priors", "[mean, sd]", path)
+    bounds = _number_pairs(spec, "bounds", "[low, high]", path)
     start = {}
     for key, value in _table(spec, "start", path).items():
         if not _is_number(value):
