@@ -30,7 +30,7 @@ from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
 from .coordinates import FIELDS, _natural, _upper, field_values, free_fields, pick, priors_on
-from .fit_problem import ENTRY_BUCKET, AbstractOneSetProblem
+from .fit_problem import AbstractOneSetProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
 from .least_squares import _solve, residual_noise
@@ -192,7 +192,7 @@ class _ChainProblem(AbstractOneSetProblem):
         first_base = np.full(rows, drops[0].E[0])
         first_base[: len(drops)] = [d.E[0] for d in drops]
         first_entry = np.full(rows, -1, np.int64)
-        k_pad = -(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET
+        k_pad = self.padded_entries()
         free = np.zeros(k_pad, bool)
         upper = np.full(k_pad, np.inf)
         prior_mean, prior_inv_sd = np.zeros(k_pad), np.zeros(k_pad)

@@ -52,6 +52,10 @@ class AbstractFitProblem(abc.ABC):
     def padded_points(self) -> int:
         """`num_points`, padded to the problem's bucket (one compilation per bucket)."""
 
+    def padded_entries(self) -> int:
+        """The number of free entries, padded to `ENTRY_BUCKET` (one compilation)."""
+        return -(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET
+
     @abc.abstractmethod
     def arrays(self, held: Mapping[str, float] | None = None):
         """The compiled residuals' inputs, with the entries in `held` fixed at the given
@@ -85,7 +89,7 @@ class AbstractFitProblem(abc.ABC):
                 free = ", ".join(self.names)
                 raise ValueError(f"start names {name!r}, which is not free (free: {free})")
             values[name] = float(value)
-        z = np.zeros(-(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET)
+        z = np.zeros(self.padded_entries())
         for e, name in enumerate(self.names):
             z[e] = to_unconstrained(self.entry_field[e], values[name])
         return z

@@ -25,7 +25,7 @@ from .._model.machine import may_creep
 from .._model.params import STATIC_OPTIONS, Params
 from .._solver.autodiff import batch_jvp
 from .coordinates import FIELDS, Prior, _as_prior, _natural, _upper, free_fields
-from .fit_problem import ENTRY_BUCKET, AbstractFitProblem
+from .fit_problem import AbstractFitProblem
 from .least_squares import LOSSES, _Solution, _solve, residual_noise, robust_residuals
 
 POINT_BUCKET = 16  # data points are padded to a multiple of this (one compilation)
@@ -154,7 +154,7 @@ class _Problem(AbstractFitProblem):
         n = self.num_points()
         n_pad = -(-n // POINT_BUCKET) * POINT_BUCKET
         k = len(self.names)
-        k_pad = -(-k // ENTRY_BUCKET) * ENTRY_BUCKET
+        k_pad = self.padded_entries()
         E_n = np.empty(n_pad)
         E_next = np.zeros(n_pad)
         weight = np.zeros(n_pad)

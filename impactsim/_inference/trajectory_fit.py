@@ -33,7 +33,7 @@ from .._model.machine import may_creep
 from .._model.params import FIELD_RANGES, Params
 from .._solver.options import SolverOptions, solver_options
 from .coordinates import FIELDS, _natural, _upper, field_values, free_fields, pick, priors_on
-from .fit_problem import ENTRY_BUCKET, AbstractOneSetProblem
+from .fit_problem import AbstractOneSetProblem
 from .fit_result import FitResult, _finish
 from .fitting import DEFAULT_FREE
 from .least_squares import _solve, residual_noise
@@ -153,7 +153,7 @@ class _TrackProblem(AbstractOneSetProblem):
     def arrays(self, held: Mapping[str, float] | None = None):
         held = dict(held or {})
         n, n_pad = self.num_points(), self.padded_points()
-        k_pad = -(-len(self.names) // ENTRY_BUCKET) * ENTRY_BUCKET
+        k_pad = self.padded_entries()
         t = np.full(n_pad, float(self.track.t[0]))
         s = np.zeros(n_pad)
         weight = np.zeros(n_pad)
