@@ -46,7 +46,7 @@ def main(argv=None) -> None:
 
     import impactsim  # noqa: F401  (float64)
     from impactsim._inference.fitfile import load_fit_file
-    from impactsim._inference.posterior import log_density_values, sampler_coordinates
+    from impactsim._inference.posterior import _coordinates, log_density_values
 
     spec = load_fit_file(ROOT / "fits" / args.fit / "fit.toml")
     free = tuple(args.free.split(","))
@@ -74,7 +74,7 @@ def main(argv=None) -> None:
     # (sheared as NUTS's were: emcee's affine invariance does not reach past the logistic)
     problem, k = post.fit._problem, len(post.names)  # entries: a global fit has more
     z_best = problem.z_start(post.fit.values)[:k]
-    coordinates = sampler_coordinates(problem, bounds, z_best, np.asarray(post.fit.jacobian))
+    coordinates = _coordinates(problem, bounds).at_optimum(z_best, np.asarray(post.fit.jacobian))
     log_prob = log_density_values(problem, coordinates)
     w = coordinates.from_natural(np.asarray(post.draws).reshape(-1, k))
     rng = np.random.default_rng(0)

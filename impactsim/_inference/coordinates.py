@@ -86,6 +86,15 @@ def _natural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(hi), z, mapped)
 
 
+def _unconstrained_np(p: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The inverse of `_natural` on the host (`to_unconstrained` for arrays of values,
+    unchecked): ln p, logit(p / hi), or p itself where hi is nan."""
+    finite = np.isfinite(hi)
+    u = np.clip(p / np.where(finite, hi, 1.0), 1e-300, 1 - 1e-16)
+    mapped = np.where(finite, np.log(u / (1 - u)), np.log(np.maximum(p, 1e-300)))
+    return np.where(np.isnan(hi), p, mapped)
+
+
 def _dnatural_np(z: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """dp/dz of `_natural`: zero past the clip, where the model does not move with z (so
     a parameter run into its clip carries no information, as the model's Jacobian says)."""

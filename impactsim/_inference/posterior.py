@@ -38,8 +38,7 @@ from jaxtyping import Array, Bool, Float
 from .._compile import aot
 from .._model.params import Params
 from .._solver.options import SolverOptions, solver_options
-from .coordinates import Z_LIMIT, Prior, _natural_np, _upper
-from .fit_problem import ENTRY_BUCKET
+from .coordinates import Z_LIMIT, Prior, _natural_np, _unconstrained_np, _upper
 from .fit_result import _finish
 from .fitting import DEFAULT_FREE
 from .nuts import run_chains, transition_program
@@ -110,12 +109,14 @@ class Coordinates(eqx.Module):
             lambda c: (c.shear, c.centre), self, (jnp.asarray(shear), jnp.asarray(centre))
         )
 
+    def at_optimum(self, z_best: np.ndarray, J_z: np.ndarray) -> Coordinates:
+        """Sheared for a fit with its optimum z_best and the Jacobian J_z of its residuals
+        there, by the Laplace covariance (`_starting_covariance`)."""
+        return self.sheared(_starting_covariance(J_z), z_best)
+
     def from_natural(self, p: np.ndarray) -> np.ndarray:
         """w (host) at natural values p (..., k): the inverse of `_natural`, then of z."""
-        upper = np.asarray(self.upper)
-        z = np.where(np.isinf(upper), np.log(np.maximum(p, 1e-300)), p)
-        u = np.clip(p / np.where(np.isfinite(upper), upper, 1.0), 1e-300, 1 - 1e-16)
-        return self.w(np.where(np.isfinite(upper), np.log(u / (1 - u)), z))
+        return self.w(_unconstrained_np(p, np.asarray(self.upper)))
 
     def log_prior(self, w):
         """The prior's ln density in w, beyond the Gaussian priors' rows of chi^2: flat in
@@ -153,7 +154,7 @@ def log_density_values(problem, coordinates: Coordinates):
     posterior (`benchmarks/bench_posterior.py`)."""
     arrays = problem.arrays()[0]
     structure = (problem.statics, problem.opts, problem.driven)
-    k_pad = -(-len(problem.names) // ENTRY_BUCKET) * ENTRY_BUCKET
+    k_pad = problem.padded_entries()
 
     @jax.jit
     def values(W):
@@ -278,13 +279,13 @@ def sample_posterior(
             "a posterior needs every point's sigma (the likelihood's scale); these data "
             "have none: give ReturnMap(..., sigma=...)"
         )
-    _coordinates(problem, bounds)  # an improper prior refused before the fit runs
+    coordinates = _coordinates(problem, bounds)  # an improper prior refused before the fit
     z0 = problem.z_start(problem.base_values(), start)
     solution = problem.solve(z0)
     fit = _finish(problem, solution, z0)
-    k, k_pad = len(problem.names), len(z0)
+    k, k_pad = len(problem.names), problem.padded_entries()
     z_best, J_z = np.asarray(solution.z)[:k], np.asarray(solution.jacobian)[:, :k]
-    coordinates = sampler_coordinates(problem, bounds, z_best, J_z)
+    coordinates = coordinates.at_optimum(z_best, J_z)
     w_best = coordinates.w(z_best)
     J = J_z @ np.asarray(jax.jacfwd(coordinates.z)(jnp.asarray(w_best)))  # the Jacobian in w
     r = np.asarray(solution.residuals)
@@ -368,13 +369,6 @@ def _coordinates(problem, bounds) -> Coordinates:
     k = len(names)
     shear, centre = np.zeros((k, k)), np.zeros(k)  # unsheared until `Coordinates.sheared`
     return Coordinates(*(jnp.asarray(a) for a in (bounded, low, high, upper, shear, centre)))
-
-
-def sampler_coordinates(problem, bounds, z_best: np.ndarray, J_z: np.ndarray) -> Coordinates:
-    """The sampler's coordinates for a fit with its optimum z_best and the Jacobian J_z of
-    its residuals there: the bounded ones' logistic map, the others sheared along them by
-    the Laplace covariance (`Coordinates.sheared`)."""
-    return _coordinates(problem, bounds).sheared(_starting_covariance(J_z), z_best)
 
 
 def _transition(args, coordinates: Coordinates, k_pad: int, max_doublings: int):
