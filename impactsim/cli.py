@@ -324,9 +324,9 @@ def cmd_posterior(args) -> None:
         bounds[name] = tuple(numbers)
     print(f"sampling the posterior of {spec.title}: free {', '.join(spec.free)}")
     print("(the first run with these options compiles the sampler: ~2 min on 2 cores, then cached)")
-    post = spec.posterior(
-        bounds=bounds, chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed
-    )
+    sampler = ("chains", "warmup", "draws", "seed")  # sample_posterior's defaults if not given
+    given = {key: getattr(args, key) for key in sampler if getattr(args, key) is not None}
+    post = spec.posterior(bounds=bounds, **given)
     print(post.report())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -410,10 +410,10 @@ def main(argv: list[str] | None = None) -> None:
     p_post.add_argument(
         "--bounds", action="append", default=[], metavar="NAME=LOW,HIGH", help="log-uniform prior"
     )
-    p_post.add_argument("--chains", type=int, default=4)
-    p_post.add_argument("--warmup", type=int, default=400, help="adapting transitions per chain")
-    p_post.add_argument("--draws", type=int, default=600, help="kept transitions per chain")
-    p_post.add_argument("--seed", type=int, default=0)
+    p_post.add_argument("--chains", type=int, help="independent chains (default 4)")
+    p_post.add_argument("--warmup", type=int, help="adapting transitions per chain (400)")
+    p_post.add_argument("--draws", type=int, help="kept transitions per chain (600)")
+    p_post.add_argument("--seed", type=int, help="random seed (0)")
     p_post.add_argument("--out", default=".", help="folder for posterior.npz and corner.png")
     p_post.add_argument("--no-plot", action="store_true", help="skip corner.png")
     p_post.set_defaults(func=cmd_posterior)
