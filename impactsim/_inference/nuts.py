@@ -23,6 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 DIVERGENCE = 1000.0  # an energy error beyond this ends a trajectory (Stan's threshold)
+# Stan's warmup: a fast stretch (step size only) up to this fraction of it, slow windows
+# (the mass matrix too) up to the second, a last fast stretch after
+FAST_START, FAST_END = 0.15, 0.9
 
 
 def _velocity_verlet(value_and_grad: Callable):
@@ -126,7 +129,7 @@ def warmup_windows(warmup: int) -> tuple[int, ...]:
     """The warmup iterations after which the mass matrix is re-estimated: Stan's schedule
     (a fast stretch of 15 %, slow windows doubling in length, a last fast 10 %), with the
     windows' ends as cumulative iteration counts."""
-    start, end = int(0.15 * warmup), int(0.9 * warmup)
+    start, end = int(FAST_START * warmup), int(FAST_END * warmup)
     ends, length, at = [], max(end - start, 1) // 7, start  # windows of 1, 2, 4 parts
     for parts in (1, 2):
         at += parts * length
@@ -163,13 +166,13 @@ def run_chains(
     state = (jnp.asarray(position), jnp.asarray(logdensity), jnp.asarray(grad))
     averaging = _DualAveraging(step_size, target_accept)
     windows = warmup_windows(warmup)
-    window_start = int(0.15 * warmup)
+    window_start = int(FAST_START * warmup)
     key = jax.random.key_data(jax.random.key(seed))
     kept = {k: [] for k in ("position", "logdensity", "divergent", "steps")}
     warm_positions, warm_accept = [], []
     first_seconds, t_start, cpu_start = 0.0, time.perf_counter(), time.process_time()
     report_every = max((warmup + draws) // 10, 1)
-    mass = np.broadcast_to(inverse_mass, (chains, dim, dim))
+    mass = jnp.broadcast_to(jnp.asarray(inverse_mass), (chains, dim, dim))
     for it in range(warmup + draws):
         t0 = time.perf_counter()
         out = step(
@@ -177,7 +180,7 @@ def run_chains(
             jnp.asarray(it),
             *state,
             jnp.full(chains, step_size),
-            jnp.asarray(mass),
+            mass,
         )
         state = (out["position"], out["logdensity"], out["grad"])
         accept = np.asarray(out["accept"])
@@ -190,7 +193,7 @@ def run_chains(
             step_size = averaging.update(float(np.mean(accept)))
             if it + 1 in windows:  # a slow window ends: its draws give the mass matrix
                 pooled = np.concatenate(warm_positions[window_start:])
-                mass = np.broadcast_to(shrunk_covariance(pooled), (chains, dim, dim))
+                mass = jnp.broadcast_to(jnp.asarray(shrunk_covariance(pooled)), (chains, dim, dim))
                 averaging.restart(step_size)
                 window_start = it + 1
             if it + 1 == warmup:
