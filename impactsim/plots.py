@@ -269,6 +269,9 @@ def plot_corner(posterior, path=None, title: str = ""):
     best = np.asarray(posterior.fit.best)
     cov = np.asarray(posterior.fit.covariance)
     logs = [bool(np.all(flat[:, i] > 0) and np.ptp(np.log10(flat[:, i])) > 1) for i in range(k)]
+    with np.errstate(divide="ignore", invalid="ignore"):  # drawn only where logs says so
+        shown = np.where(logs, np.log10(flat), flat)
+        best_shown = np.where(logs, np.log10(best), best)
     fig = Figure(figsize=(2.3 * k + 0.6, 2.3 * k + 0.4))
     axes = np.atleast_2d(fig.subplots(k, k, squeeze=False))
     for row in range(k):
@@ -277,26 +280,20 @@ def plot_corner(posterior, path=None, title: str = ""):
             if col > row:
                 ax.set_visible(False)
                 continue
-            x = np.log10(flat[:, col]) if logs[col] else flat[:, col]
+            x = shown[:, col]
             if row == col:
                 ax.hist(x, bins=40, color="C0", histtype="stepfilled", alpha=0.6)
-                ax.axvline(np.log10(best[col]) if logs[col] else best[col], color="k", lw=1)
+                ax.axvline(best_shown[col], color="k", lw=1)
                 ax.set_yticks([])
             else:
-                y = np.log10(flat[:, row]) if logs[row] else flat[:, row]
+                y = shown[:, row]
                 ax.plot(x[~divergent], y[~divergent], ".", ms=1.5, alpha=0.3, color="C0")
                 if divergent.any():
                     ax.plot(x[divergent], y[divergent], ".", ms=3, color="red")
-                if not (logs[row] or logs[col]) and np.all(
-                    np.isfinite(cov[[col, row]][:, [col, row]])
-                ):
-                    _ellipse(ax, best[[col, row]], cov[np.ix_([col, row], [col, row])])
-                ax.plot(
-                    np.log10(best[col]) if logs[col] else best[col],
-                    np.log10(best[row]) if logs[row] else best[row],
-                    "k+",
-                    ms=10,
-                )
+                pair = cov[np.ix_([col, row], [col, row])]
+                if not (logs[row] or logs[col]) and np.all(np.isfinite(pair)):
+                    _ellipse(ax, best[[col, row]], pair)
+                ax.plot(best_shown[col], best_shown[row], "k+", ms=10)
             if row == k - 1:
                 ax.set_xlabel(f"log10 {names[col]}" if logs[col] else names[col])
             else:

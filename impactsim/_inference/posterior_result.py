@@ -130,11 +130,11 @@ class Posterior(eqx.Module):
         )
         lines.append("[[Variables]]")
         width = max(len(n) for n in self.names)
-        best, err = np.asarray(self.fit.best), np.sqrt(np.diag(np.asarray(self.fit.covariance)))
+        best, err = self.fit.values, self.fit.stderr
         for i, name in enumerate(self.names):
             lo, hi = self.interval(name)
             lines.append(
-                f"    {name:<{width}}  LM {best[i]:.5g} +- {err[i]:.3g};  posterior "
+                f"    {name:<{width}}  LM {best[name]:.5g} +- {err[name]:.3g};  posterior "
                 f"{self.median(name):.5g} [{lo:.5g}, {hi:.5g}] (68 %);  R-hat "
                 f"{float(self.rhat[i]):.4f}, ESS {float(self.ess_bulk[i]):.0f} bulk, "
                 f"{float(self.ess_tail[i]):.0f} tail ({self.ess_per_second[i]:.1f}/s)"
