@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim._solver.dopri8 import rk_step
+from impactsim._solver.dopri8 import _mean_of, rk_step
 from impactsim._solver.integrator import integrate_to_event
 
 
@@ -79,3 +79,14 @@ def test_event_time_derivative_is_the_implicit_one(omega):
     dt, dv = jax.jacfwd(_event_time_and_speed)(jnp.float64(omega))
     np.testing.assert_allclose(float(dt), -np.pi / (2 * omega**2), rtol=1e-9)
     np.testing.assert_allclose(float(dv), -1.0, rtol=1e-9)  # v(t*) = -omega
+
+
+def test_the_error_norm_sum_written_out_is_the_mean():
+    """`dopri8._mean_of` (the controller's mean square, its sum written out as additions)
+    against numpy's mean, for states of 1 to 17 components, alone and under `vmap`."""
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 16, 17):
+        squares = rng.uniform(0.0, 2.0, size=(5, n))
+        expected = np.mean(squares, axis=1)
+        np.testing.assert_allclose(jax.vmap(_mean_of)(jnp.asarray(squares)), expected, rtol=1e-15)
+        assert float(_mean_of(jnp.asarray(squares[0]))) == pytest.approx(expected[0], rel=1e-15)

@@ -115,10 +115,28 @@ class Interpolant(eqx.Module):
         return self.y + self.h * theta * total
 
 
+# Up to this many components, the error norm's sum is written out as additions
+_SUM_WRITTEN_OUT = 16
+
+
+def _mean_of(squares: Float[Array, " n"]) -> Float[Array, ""]:
+    """The mean of a state's few components. Why written out: under `vmap`, XLA's CPU
+    backend hands a reduction over each member's components to a library kernel (YNNPACK),
+    which took a fifth of the machine's step loop (a profile of 4096 impacts: 139 us a step,
+    4.8 ns an element); additions fuse with the error estimate that feeds them."""
+    n = squares.shape[0]
+    if squares.ndim != 1 or n > _SUM_WRITTEN_OUT:
+        return jnp.mean(squares)
+    total = squares[0]
+    for i in range(1, n):
+        total = total + squares[i]
+    return total / n
+
+
 def control_step(y, y1, err, h, rejected, rtol, atol):
     """The I-controller: `(accept, next step size)` for a trial step y -> y1 of size h."""
     scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
-    error = jnp.sqrt(jnp.mean((err / scale) ** 2))
+    error = jnp.sqrt(_mean_of((err / scale) ** 2))
     error = jnp.where(jnp.isfinite(error), error, jnp.inf)
     factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
     factor_max = jnp.where(rejected, 1.0, _FACTOR_MAX)
