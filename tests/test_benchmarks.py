@@ -12,6 +12,8 @@ test_benchmark_runs = benchmark_test(
         ("bench_field.py", "--n 64 --rounds 1", "ratio: median"),
         ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
         ("bench_dynamic_bridge.py", "--n 8 --rounds 1", "dynamic / static"),
+        ("bench_steps.py", "--n 4", "undamped Hertz half period"),
+        ("bench_profile.py", "--n 16 --calls 1", "share of the step loop"),
     ]
 )
 
