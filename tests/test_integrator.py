@@ -83,10 +83,18 @@ def test_event_time_derivative_is_the_implicit_one(omega):
 
 def test_the_error_norm_sum_written_out_is_the_mean():
     """`dopri8._mean_of` (the controller's mean square, its sum written out as additions)
-    against numpy's mean, for states of 1 to 17 components, alone and under `vmap`."""
+    against numpy's mean, for states of 1 to 17 components, alone and under `vmap` (both
+    forms: the sum written out, and the reduction that jax >= 0.11 keeps)."""
+    from impactsim._solver import dopri8
+
     rng = np.random.default_rng(3)
-    for n in (1, 2, 7, 16, 17):
-        squares = rng.uniform(0.0, 2.0, size=(5, n))
-        expected = np.mean(squares, axis=1)
-        np.testing.assert_allclose(jax.vmap(_mean_of)(jnp.asarray(squares)), expected, rtol=1e-15)
-        assert float(_mean_of(jnp.asarray(squares[0]))) == pytest.approx(expected[0], rel=1e-15)
+    for written_out in (16, 0):
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(dopri8, "_SUM_WRITTEN_OUT", written_out)
+            for n in (1, 2, 7, 16, 17):
+                squares = rng.uniform(0.0, 2.0, size=(5, n))
+                expected = np.mean(squares, axis=1)
+                got = jax.vmap(_mean_of)(jnp.asarray(squares))
+                np.testing.assert_allclose(got, expected, rtol=1e-15)
+                single = float(_mean_of(jnp.asarray(squares[0])))
+                assert single == pytest.approx(expected[0], rel=1e-15)

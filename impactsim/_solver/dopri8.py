@@ -115,15 +115,19 @@ class Interpolant(eqx.Module):
         return self.y + self.h * theta * total
 
 
-# Up to this many components, the error norm's sum is written out as additions
-_SUM_WRITTEN_OUT = 16
+# Up to this many components, the error norm's sum is written out as additions; on jax <
+# 0.11 only (`_mean_of`)
+_SUM_WRITTEN_OUT = 16 if jax.__version_info__ < (0, 11) else 0
 
 
 def _mean_of(squares: Float[Array, " n"]) -> Float[Array, ""]:
     """The mean of a state's few components. Why written out: under `vmap`, XLA's CPU
     backend hands a reduction over each member's components to a library kernel (YNNPACK),
-    which took a fifth of the machine's step loop (a profile of 4096 impacts: 139 us a step,
-    4.8 ns an element); additions fuse with the error estimate that feeds them."""
+    which took a fifth of the machine's step loop (a profile of 4096 impacts: 148 us a step,
+    5 ns an element); additions fuse with the error estimate that feeds them: the forward
+    pass 14 % faster on jax 0.10. On jax 0.12 the same additions made XLA run the machine's
+    whole loop as one kernel on one thread: no faster, and its Jacobians 1.8x slower
+    (`benchmarks/README.md`), so there the mean stays a reduction."""
     n = squares.shape[0]
     if squares.ndim != 1 or n > _SUM_WRITTEN_OUT:
         return jnp.mean(squares)
