@@ -13,7 +13,7 @@ test_benchmark_runs = benchmark_test(
         ("bench_ab.py", ". . --n 8 --rounds 1", "B/A time per impact"),
         ("bench_dynamic_bridge.py", "--n 8 --rounds 1", "dynamic / static"),
         ("bench_steps.py", "--n 4", "undamped Hertz half period"),
-        ("bench_profile.py", "--n 16 --calls 1", "share of the step loop"),
+        ("bench_profile.py", "--n 16 --calls 1 --rounds 1", "wall time per impact"),
     ]
 )
 
