@@ -83,8 +83,9 @@ def test_event_time_derivative_is_the_implicit_one(omega):
 
 def test_the_error_norm_sum_written_out_is_the_mean():
     """`dopri8._mean_of` (the controller's mean square, its sum written out as additions)
-    against numpy's mean, for states of 1 to 17 components, alone and under `vmap` (both
-    forms: the sum written out, and the reduction that jax >= 0.11 keeps)."""
+    against numpy's mean, for states of 0 to 17 components, alone and under `vmap`, in both
+    forms: the sum written out (no reduction in the program) and the reduction that jax >=
+    0.11 keeps. The tolerance is the rounding of a sum of 17 terms (17 eps)."""
     from impactsim._solver import dopri8
 
     rng = np.random.default_rng(3)
@@ -95,6 +96,11 @@ def test_the_error_norm_sum_written_out_is_the_mean():
                 squares = rng.uniform(0.0, 2.0, size=(5, n))
                 expected = np.mean(squares, axis=1)
                 got = jax.vmap(_mean_of)(jnp.asarray(squares))
-                np.testing.assert_allclose(got, expected, rtol=1e-15)
+                np.testing.assert_allclose(got, expected, rtol=17 * 2.3e-16)
                 single = float(_mean_of(jnp.asarray(squares[0])))
-                assert single == pytest.approx(expected[0], rel=1e-15)
+                assert single == pytest.approx(expected[0], rel=17 * 2.3e-16)
+                # a fresh function each time: make_jaxpr caches on the function's identity
+                program = str(jax.make_jaxpr(lambda q: dopri8._mean_of(q))(squares[0]))
+                assert ("reduce_sum" in program) == (n > written_out)
+            scalar = jnp.asarray(2.5)  # a one-component state passed as a scalar
+            assert float(_mean_of(scalar)) == 2.5

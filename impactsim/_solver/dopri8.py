@@ -115,12 +115,12 @@ class Interpolant(eqx.Module):
         return self.y + self.h * theta * total
 
 
-# Up to this many components, the error norm's sum is written out as additions; on jax <
-# 0.11 only (`_mean_of`)
+# Up to this many components the error norm's sum is written out as additions (the states
+# integrated here have 6 or 7; a long sum would only grow the program); on jax < 0.11 only
 _SUM_WRITTEN_OUT = 16 if jax.__version_info__ < (0, 11) else 0
 
 
-def _mean_of(squares: Float[Array, " n"]) -> Float[Array, ""]:
+def _mean_of(squares: Float[Array, "*shape"]) -> Float[Array, ""]:
     """The mean of a state's few components. Why written out: under `vmap`, XLA's CPU
     backend hands a reduction over each member's components to a library kernel (YNNPACK),
     which took a fifth of the machine's step loop (a profile of 4096 impacts: 148 us a step,
@@ -128,9 +128,9 @@ def _mean_of(squares: Float[Array, " n"]) -> Float[Array, ""]:
     pass 14 % faster on jax 0.10. On jax 0.12 the same additions made XLA run the machine's
     whole loop as one kernel on one thread: no faster, and its Jacobians 1.8x slower
     (`benchmarks/README.md`), so there the mean stays a reduction."""
-    n = squares.shape[0]
-    if squares.ndim != 1 or n > _SUM_WRITTEN_OUT:
+    if squares.ndim != 1 or squares.shape[0] > _SUM_WRITTEN_OUT:
         return jnp.mean(squares)
+    n = squares.shape[0]
     total = squares[0]
     for i in range(1, n):
         total = total + squares[i]
