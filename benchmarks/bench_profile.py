@@ -10,11 +10,17 @@ field assembled) and the costliest kernels, per iteration. Shares are taken in o
 the machine's load moves them less than it moves seconds. (XLA may run two kernels at once
 on two cores, so the shares are of kernel time, not of wall time.)
 
-Then the wall time of a batch is split into its step iterations and its rounds: a wet batch
-(a bridge in every impact: contact, coast and withdrawal, 3 rounds) and the same impacts dry
-(contact and coast, 2 rounds) are timed in alternating rounds, and time = iterations x a +
-rounds x b is solved for a (one lockstep iteration, all members) and b (one round's event
-location and booking), per member.
+The profile's batch is `bench_impact.py`'s draw (v_in in [0.05, 2] m/s, Vt in [0, 0.5]).
+
+Then the wall time of a batch is split into its step iterations and its rounds. The same
+speeds are timed in alternating rounds wet (Vt in [0.01, 0.5]: a bridge in every impact, so
+contact, coast and withdrawal, 3 rounds), dry (Vt = 0: contact and coast, 2 rounds) and with
+every member masked (a speed that is not valid: no round at all, the per-call cost c: inputs,
+coefficients, the ledger). Then time - c = iterations x a + rounds x b is solved for a (one
+lockstep iteration) and b (one round's event location and booking), per member. The lockstep
+loop runs as long as its slowest member, round by round; the split takes the wet batch's
+iterations as its members' largest step count, which holds where every member's contact and
+coast take the same steps (checked on the dry batch: each member the same count).
 
     python benchmarks/bench_profile.py [--n 4096] [--program forward|jac3] [--calls 3]
         [--rounds 7]
@@ -27,6 +33,7 @@ import collections
 import glob
 import gzip
 import json
+import re
 import tempfile
 
 
@@ -73,31 +80,37 @@ def split_iterations_and_rounds(n: int, rounds: int) -> dict:
     run = compiler.jit(jax.vmap(lambda vt, v: im.impact(params.replace(Vt=vt), v)))
     rng = np.random.default_rng(0)
     v_in = jnp.asarray(rng.uniform(0.05, 2.0, n))
-    batches = {"wet": jnp.asarray(rng.uniform(0.01, 0.5, n)), "dry": jnp.zeros(n)}
+    wet = jnp.asarray(rng.uniform(0.01, 0.5, n))
+    batches = {"wet": (wet, v_in), "dry": (jnp.zeros(n), v_in), "masked": (wet, -v_in)}
     steps = {}
-    for name, Vt in batches.items():
-        out = jax.block_until_ready(run(Vt, v_in))
-        # the lockstep loop runs as long as its slowest member: the max over members of
-        # each round's steps; every member of these batches runs the same rounds
-        steps[name] = int(out.num_steps.max())
+    for name, inputs in batches.items():
+        out = jax.block_until_ready(run(*inputs))
+        steps[name] = (int(out.num_steps.min()), int(out.num_steps.max()))
     times = {name: [] for name in batches}
     for _ in range(rounds):
-        for name, Vt in batches.items():
+        for name, inputs in batches.items():
             start = time.perf_counter()
-            jax.block_until_ready(run(Vt, v_in))
+            jax.block_until_ready(run(*inputs))
             times[name].append((time.perf_counter() - start) / n)
-    # t = iterations a + rounds b: wet 3 rounds, dry 2; solved for each pair of runs
-    matrix = np.array([[steps["wet"], 3.0], [steps["dry"], 2.0]])
-    solved = np.array([np.linalg.solve(matrix, pair) for pair in zip(times["wet"], times["dry"])])
+    # time - c = iterations a + rounds b: wet 3 rounds, dry 2; solved for each set of runs
+    matrix = np.array([[steps["wet"][1], 3.0], [steps["dry"][1], 2.0]])
+    solved = np.array(
+        [
+            np.linalg.solve(matrix, [t_wet - c, t_dry - c])
+            for t_wet, t_dry, c in zip(times["wet"], times["dry"], times["masked"])
+        ]
+    )
     a, b = np.median(solved, axis=0)
-    ratio = solved[:, 1] / solved[:, 0]
     return dict(
         wet_s=float(np.median(times["wet"])),
         dry_s=float(np.median(times["dry"])),
-        iterations=steps,
+        call_s=float(np.median(times["masked"])),
+        iterations={name: steps[name][1] for name in ("wet", "dry")},
+        uniform=steps["dry"][0] == steps["dry"][1],
         iteration_s=float(a),
         round_s=float(b),
-        round_over_iteration=(float(np.median(ratio)), float(ratio.min()), float(ratio.max())),
+        iteration_range_s=(float(solved[:, 0].min()), float(solved[:, 0].max())),
+        round_range_s=(float(solved[:, 1].min()), float(solved[:, 1].max())),
     )
 
 
@@ -108,8 +121,10 @@ def kernel_times(trace_events) -> tuple[collections.Counter, collections.Counter
         name = event.get("name", "")
         if event.get("ph") != "X" or name.startswith("$"):
             continue  # not a complete event, or a Python frame
-        if any(word in name for word in ("Thunk", "Pjit", "Threadpool")):
+        if any(word in name for word in ("Thunk", "Pjit", "Threadpool", "Execute")):
             continue  # the executor's own regions, around the kernels
+        if re.fullmatch(r"(while|call|conditional)\.\d+", name):
+            continue  # a loop or call: its kernels are recorded on their own
         calls[name] += 1
         micros[name] += event.get("dur", 0)
     return calls, micros
@@ -149,6 +164,36 @@ def main(argv=None) -> None:
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
     calls, micros = kernel_times(events)
     count, loop = step_loop(calls, micros)
+    if count <= args.calls:  # nothing runs more than once a call
+        print(f"{args.program}: no step loop among the kernels (XLA ran it as one kernel)")
+        loop = {}
+    else:
+        _print_shares(args, calls, micros, count, loop)
+    split = split_iterations_and_rounds(args.n, args.rounds)
+    wet, dry = split["iterations"]["wet"], split["iterations"]["dry"]
+    a, b = split["iteration_s"] * 1e9, split["round_s"] * 1e9
+    (a_low, a_high), (b_low, b_high) = (
+        (low * 1e9, high * 1e9)
+        for low, high in (split["iteration_range_s"], split["round_range_s"])
+    )
+    print(
+        f"wall time per impact, wet {split['wet_s'] * 1e6:.2f} us ({wet} iterations, 3 rounds), "
+        f"dry {split['dry_s'] * 1e6:.2f} us ({dry} iterations, 2 rounds), every member masked "
+        f"{split['call_s'] * 1e6:.2f} us (the per-call cost)"
+    )
+    if a > 0 and b > 0 and split["uniform"]:
+        print(
+            f"one iteration {a:.0f} ns (runs: {a_low:.0f}-{a_high:.0f}), one round {b:.0f} ns "
+            f"({b_low:.0f}-{b_high:.0f}) per member, medians: a round costs {b / a:.1f} "
+            f"iterations; in the wet batch the rounds are "
+            f"{100 * 3 * b / (split['wet_s'] * 1e9):.0f} % of the time, the per-call cost "
+            f"{100 * split['call_s'] / split['wet_s']:.0f} %"
+        )
+    else:  # a small batch: per-call costs swamp the split, or the dry steps differ
+        print("iterations and rounds not resolved at this batch size: use a larger --n")
+
+
+def _print_shares(args, calls, micros, count, loop) -> None:
     total = sum(loop.values())
     iterations = count / args.calls
     print(
@@ -166,22 +211,6 @@ def main(argv=None) -> None:
     print("costliest kernels, per iteration:")
     for name, us in sorted(loop.items(), key=lambda item: -item[1])[:8]:
         print(f"  {us / count:8.1f} us  {name}")
-    split = split_iterations_and_rounds(args.n, args.rounds)
-    wet, dry = split["iterations"]["wet"], split["iterations"]["dry"]
-    a, b = split["iteration_s"] * 1e9, split["round_s"] * 1e9
-    ratio, low, high = split["round_over_iteration"]
-    print(
-        f"wall time per impact, wet {split['wet_s'] * 1e6:.2f} us ({wet} iterations, 3 rounds), "
-        f"dry {split['dry_s'] * 1e6:.2f} us ({dry} iterations, 2 rounds)"
-    )
-    if a > 0 and b > 0:
-        print(
-            f"one iteration {a:.0f} ns, one round {b:.0f} ns per member: a round costs {ratio:.1f} "
-            f"iterations (range {low:.1f}-{high:.1f}); in the wet batch the rounds are "
-            f"{100 * 3 * b / (3 * b + wet * a):.0f} % of the time"
-        )
-    else:  # a small batch: per-call costs swamp the per-member split
-        print("iterations and rounds not resolved at this batch size: use a larger --n")
 
 
 if __name__ == "__main__":

@@ -2,20 +2,24 @@
 
 Steps are a load-free figure: the same on any machine. The contact and the withdrawal are
 integrated phase by phase (`phases.run_phase`, the machine's integrator, clocks and events)
-over the draw of `bench_impact.py` (v_in in [0.05, 2] m/s, Vt in [0, 0.5], the paper's bead),
-each with the shipped clock and with alternatives, at rtol = atol = 1e-10:
+over a draw like `bench_impact.py`'s (v_in in [0.05, 2] m/s, the paper's bead; Vt in
+[0.01, 0.5], so that every withdrawal has a bridge), each with the shipped clock and with
+alternatives, at rtol = atol = 1e-10:
 
 - the contact from touch: `QuarticClock` with c = 1 (shipped) and larger c, and a
   Sundman clock dt / d sigma = (xi + eps)^p, regular wherever the overlap is;
-- the withdrawal from s = 0 at 0.8 v_in: `GapClock` (shipped) and the same blended into
-  time once the gap exceeds c s_c, dt / d tau = u / (1 + u / c), u = (s + delta) / s_c;
+- the withdrawal from s = 0 at eps v_in (where the machine starts it, to ~1e-3):
+  `GapClock` (shipped) and the same blended into time once the gap exceeds c s_c,
+  dt / d tau = u / (1 + u / c), u = (s + delta) / s_c;
 - the controller: diffrax's Dopri8 with its PID controller, as an I controller (its own
   count of the shipped scheme) and with proportional terms;
 - for scale: scipy's DOP853 over a harmonic half period and over an undamped Hertz one
-  (xi'' = -xi^(3/2), in time) at the same tolerance.
+  (xi'' = -xi^(3/2), in time) at the same tolerance, its accepted steps and its trial steps
+  (from its evaluations, 12 a step).
 
-Each alternative's outputs are checked against the shipped clock's: the largest
-difference of the end speed over v_in and of the duration, relative.
+Steps are trial steps, rejected ones included (the machine's `num_steps`). Each scheme's
+outputs are compared with the shipped scheme at rtol = atol = 1e-13: the largest error of
+the end speed over v_in and of the duration, relative.
 
     python benchmarks/bench_steps.py [--n 200]
 """
@@ -29,6 +33,7 @@ import functools
 import numpy as np
 
 TOL = 1e-10
+REFERENCE_TOL = 1e-13  # the outputs' reference: the shipped scheme, 1000x tighter
 
 
 def _clocks():
@@ -67,7 +72,8 @@ def _clocks():
 
 
 def _phase_runner(n: int):
-    """A function (phase name, phase, integrator) -> PhaseEnd over the draw."""
+    """A function (phase name, phase, integrator=None, tol=TOL) -> (PhaseEnd over the
+    draw, the draw's v_in as numpy)."""
     import jax
     import jax.numpy as jnp
 
@@ -79,28 +85,29 @@ def _phase_runner(n: int):
     v_in = jnp.asarray(rng.uniform(0.05, 2.0, n))
     Vt = jnp.asarray(rng.uniform(0.01, 0.5, n))  # a bridge in every withdrawal
 
-    def one(name, phase, integrator, v, vt):
-        coef = laws.Coefficients.from_params(im.Params().replace(Vt=vt))
+    def one(name, phase, integrator, tol, v, vt):
+        params = im.Params().replace(Vt=vt)
+        coef = laws.Coefficients.from_params(params)
         if name == "contact":  # from touch
             start, L = (0.0, -v), _overlap_unit(coef, v)
-        else:  # the withdrawal, from the plate
-            start, L = (0.0, 0.8 * v), coef.s_c
-        kwargs = dict(rtol=TOL, atol=TOL, max_steps=5000)
+        else:  # the withdrawal, from the plate, at about the speed the contact returns
+            start, L = (0.0, params.eps * v), coef.s_c
+        kwargs = dict(rtol=tol, atol=tol, max_steps=5000)
         if integrator is not None:
             kwargs["integrator"] = integrator
         return phases.run_phase(phase, *start, coef, L, v, 1e-6 * v, False, **kwargs)
 
-    def run(name, phase, integrator=None):
-        batched = jax.jit(jax.vmap(functools.partial(one, name, phase, integrator)))
+    def run(name, phase, integrator=None, tol=TOL):
+        batched = jax.jit(jax.vmap(functools.partial(one, name, phase, integrator, tol)))
         return batched(v_in, Vt), np.asarray(v_in)
 
     return run
 
 
-def _row(label, end, shipped, v_in):
+def _row(label, end, reference, v_in):
     steps = np.asarray(end.num_steps)
-    dv = np.max(np.abs(np.asarray(end.v) - np.asarray(shipped.v)) / v_in)
-    dt = np.max(np.abs(np.asarray(end.duration) / np.asarray(shipped.duration) - 1.0))
+    dv = np.max(np.abs(np.asarray(end.v) - np.asarray(reference.v)) / v_in)
+    dt = np.max(np.abs(np.asarray(end.duration) / np.asarray(reference.duration) - 1.0))
     return f"  {label:<44}{steps.mean():>7.1f}{steps.max():>6d}{dv:>11.1e}{dt:>11.1e}"
 
 
@@ -119,9 +126,13 @@ def _scipy_references() -> list[str]:
         rtol=TOL,
         atol=TOL,
     )
+
+    def steps(solution):  # accepted; trial (12 evaluations a step, 2 more to start)
+        return f"{len(solution.t) - 1} accepted, {round((solution.nfev - 2) / 12)} trial steps"
+
     return [
-        f"  scipy DOP853, harmonic half period: {len(harmonic.t) - 1} steps",
-        f"  scipy DOP853, undamped Hertz half period in time: {len(hertz.t) - 1} steps",
+        f"  scipy DOP853, harmonic half period: {steps(harmonic)}",
+        f"  scipy DOP853, undamped Hertz half period in time: {steps(hertz)}",
     ]
 
 
@@ -131,39 +142,40 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     import diffrax
-    import jax
 
-    jax.config.update("jax_enable_x64", True)
     from impactsim._model import phases
     from impactsim._solver.event_integrators import DiffraxDopri8
 
     clocks, Sundman, BlendedGap = _clocks()
     run = _phase_runner(args.n)
     header = f"  {'':<44}{'steps':>7}{'max':>6}{'|dv|/v_in':>11}{'|d dur|':>11}"
-    print(f"{args.n} impacts; rtol = atol = {TOL:g}; steps include rejected ones")
+    print(
+        f"{args.n} impacts; rtol = atol = {TOL:g}; trial steps, rejected ones included; "
+        f"errors against the shipped scheme at {REFERENCE_TOL:g}"
+    )
 
     print("contact, from touch (clamped)")
     print(header)
     contact = phases.CONTACT_CLAMPED
-    shipped, v_in = run("contact", contact)
-    print(_row("QuarticClock c = 1 (shipped)", shipped, shipped, v_in))
+    reference, v_in = run("contact", contact, tol=REFERENCE_TOL)
+    print(_row("QuarticClock c = 1 (shipped)", run("contact", contact)[0], reference, v_in))
     for c in (2.0, 4.0, 8.0):
+        # near touch t ~ sigma^4 / c: the same first step in time is c^(1/4) longer in sigma
         phase = dataclasses.replace(contact, clock=clocks.QuarticClock(c), h0=0.1 * c**0.25)
-        print(_row(f"QuarticClock c = {c:g}", run("contact", phase)[0], shipped, v_in))
+        print(_row(f"QuarticClock c = {c:g}", run("contact", phase)[0], reference, v_in))
     for eps, p in ((1e-4, 0.75), (1e-3, 0.75), (1e-2, 0.5)):
         phase = dataclasses.replace(contact, clock=Sundman(eps, p))
         label = f"Sundman (xi + {eps:g})^{p:g}"
-        print(_row(label, run("contact", phase)[0], shipped, v_in))
+        print(_row(label, run("contact", phase)[0], reference, v_in))
 
-    print("withdrawal, from the plate at 0.8 v_in")
+    print("withdrawal, from the plate at eps v_in")
     print(header)
     withdrawal = phases.WITHDRAWAL
-    shipped_w, v_in = run("withdrawal", withdrawal)
-    print(_row("GapClock (shipped)", shipped_w, shipped_w, v_in))
+    reference_w, v_in = run("withdrawal", withdrawal, tol=REFERENCE_TOL)
+    print(_row("GapClock (shipped)", run("withdrawal", withdrawal)[0], reference_w, v_in))
     for c in (0.1, 0.3, 1.0, 3.0):
-        phase = dataclasses.replace(withdrawal, clock=BlendedGap(c))
-        print(_row(f"GapClock blended into time at c = {c:g}", run("withdrawal", phase)[0],
-                   shipped_w, v_in))  # fmt: skip
+        end = run("withdrawal", dataclasses.replace(withdrawal, clock=BlendedGap(c)))[0]
+        print(_row(f"GapClock blended into time at c = {c:g}", end, reference_w, v_in))
 
     print("controller: diffrax Dopri8, PID (proportional, integral)")
     print(header)
@@ -171,13 +183,13 @@ def main(argv=None) -> None:
     try:
         for pcoeff, icoeff in ((0.0, 1.0), (0.1, 0.9), (0.2, 0.8), (0.3, 0.4)):
             diffrax.PIDController = functools.partial(pid, pcoeff=pcoeff, icoeff=icoeff)
-            for name, phase, reference in (
-                ("contact", contact, shipped),
-                ("withdrawal", withdrawal, shipped_w),
+            for name, phase, against in (
+                ("contact", contact, reference),
+                ("withdrawal", withdrawal, reference_w),
             ):
                 end, v_in = run(name, phase, DiffraxDopri8())
                 label = f"{name}, ({pcoeff:g}, {icoeff:g})"
-                print(_row(label, end, reference, v_in))
+                print(_row(label, end, against, v_in))
     finally:
         diffrax.PIDController = pid
 
