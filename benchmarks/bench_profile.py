@@ -38,20 +38,20 @@ import tempfile
 
 
 def _program(program: str, n: int):
+    """`(run, (Vt, v_in))`: `jit(vmap(impact))` over `bench_impact.py`'s draw of n impacts
+    (program "forward", the whole result) or d v_out / d (eps, Vt, delta) ("jac3"),
+    compiled with impactsim's own options."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
+    from bench_impact import _draws
 
     import impactsim as im
-    from impactsim._compile import compiler  # impactsim's own compile options
+    from impactsim._compile import compiler
 
     params = im.Params()
-    rng = np.random.default_rng(0)
-    v_in = jnp.asarray(rng.uniform(0.05, 2.0, n))
-    Vt = jnp.asarray(rng.uniform(0.0, 0.5, n))
 
     def forward(vt, v):
-        return im.impact(params.replace(Vt=vt), v).v_out
+        return im.impact(params.replace(Vt=vt), v)
 
     def jac3(vt, v):
         def v_out(eps, vt, delta):
@@ -60,27 +60,24 @@ def _program(program: str, n: int):
         return jax.jacfwd(v_out, argnums=(0, 1, 2))(params.eps, vt, params.delta)
 
     run = compiler.jit(jax.vmap(forward if program == "forward" else jac3))
+    v_in, Vt = (jnp.asarray(x) for x in _draws(n))
     jax.block_until_ready(run(Vt, v_in))  # compiled before the profile
-    return lambda: jax.block_until_ready(run(Vt, v_in))
+    return run, (Vt, v_in)
 
 
-def split_iterations_and_rounds(n: int, rounds: int) -> dict:
+def split_iterations_and_rounds(run, draw, rounds: int) -> dict:
     """Per member: the time of one lockstep iteration of the step loop and of one round,
-    from a wet and a dry batch of the same n impacts timed alternately (medians)."""
+    from a wet, a dry and a masked batch of the same speeds timed alternately (medians);
+    `run`, `draw`: the forward program and its inputs (`_program`)."""
     import time
 
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    import impactsim as im
-    from impactsim._compile import compiler
-
-    params = im.Params()
-    run = compiler.jit(jax.vmap(lambda vt, v: im.impact(params.replace(Vt=vt), v)))
-    rng = np.random.default_rng(0)
-    v_in = jnp.asarray(rng.uniform(0.05, 2.0, n))
-    wet = jnp.asarray(rng.uniform(0.01, 0.5, n))
+    Vt, v_in = draw
+    n = v_in.shape[0]
+    wet = 0.01 + 0.98 * Vt  # the same draw moved into [0.01, 0.5]: a bridge in every impact
     batches = {"wet": (wet, v_in), "dry": (jnp.zeros(n), v_in), "masked": (wet, -v_in)}
     steps = {}
     for name, inputs in batches.items():
@@ -153,11 +150,11 @@ def main(argv=None) -> None:
 
     import jax
 
-    call = _program(args.program, args.n)
+    run, draw = _program(args.program, args.n)
     with tempfile.TemporaryDirectory() as folder:
         with jax.profiler.trace(folder, create_perfetto_trace=True):
             for _ in range(args.calls):
-                call()
+                jax.block_until_ready(run(*draw))
         (path,) = glob.glob(f"{folder}/**/perfetto_trace.json.gz", recursive=True)
         with gzip.open(path) as file:
             trace = json.load(file)
@@ -166,10 +163,11 @@ def main(argv=None) -> None:
     count, loop = step_loop(calls, micros)
     if count <= args.calls:  # nothing runs more than once a call
         print(f"{args.program}: no step loop among the kernels (XLA ran it as one kernel)")
-        loop = {}
     else:
         _print_shares(args, calls, micros, count, loop)
-    split = split_iterations_and_rounds(args.n, args.rounds)
+    if args.program != "forward":  # the split times the forward program
+        run, draw = _program("forward", args.n)
+    split = split_iterations_and_rounds(run, draw, args.rounds)
     wet, dry = split["iterations"]["wet"], split["iterations"]["dry"]
     a, b = split["iteration_s"] * 1e9, split["round_s"] * 1e9
     (a_low, a_high), (b_low, b_high) = (
