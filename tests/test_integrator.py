@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from impactsim._solver.dopri8 import _mean_of, rk_step
+from impactsim._solver import dopri8
+from impactsim._solver.dopri8 import rk_step
 from impactsim._solver.integrator import integrate_to_event
 
 
@@ -83,11 +84,10 @@ def test_event_time_derivative_is_the_implicit_one(omega):
 
 def test_the_error_norm_sum_written_out_is_the_mean():
     """`dopri8._mean_of` (the controller's mean square, its sum written out as additions)
-    against numpy's mean, for states of 0 to 17 components, alone and under `vmap`, in both
-    forms: the sum written out (no reduction in the program) and the reduction that jax >=
-    0.11 keeps. The tolerance is the rounding of a sum of 17 terms (17 eps)."""
-    from impactsim._solver import dopri8
-
+    against numpy's mean, for states of 1 to 17 components and a scalar, alone and under
+    `vmap`, in both forms: the sum written out (no reduction in the program) and the
+    reduction that jax >= 0.11 keeps. The tolerance is the rounding of a sum of 17 terms
+    (17 eps)."""
     rng = np.random.default_rng(3)
     for written_out in (16, 0):
         with pytest.MonkeyPatch.context() as patch:
@@ -95,12 +95,12 @@ def test_the_error_norm_sum_written_out_is_the_mean():
             for n in (1, 2, 7, 16, 17):
                 squares = rng.uniform(0.0, 2.0, size=(5, n))
                 expected = np.mean(squares, axis=1)
-                got = jax.vmap(_mean_of)(jnp.asarray(squares))
+                got = jax.vmap(dopri8._mean_of)(jnp.asarray(squares))
                 np.testing.assert_allclose(got, expected, rtol=17 * 2.3e-16)
-                single = float(_mean_of(jnp.asarray(squares[0])))
+                single = float(dopri8._mean_of(jnp.asarray(squares[0])))
                 assert single == pytest.approx(expected[0], rel=17 * 2.3e-16)
                 # a fresh function each time: make_jaxpr caches on the function's identity
                 program = str(jax.make_jaxpr(lambda q: dopri8._mean_of(q))(squares[0]))
                 assert ("reduce_sum" in program) == (n > written_out)
             scalar = jnp.asarray(2.5)  # a one-component state passed as a scalar
-            assert float(_mean_of(scalar)) == 2.5
+            assert float(dopri8._mean_of(scalar)) == 2.5
