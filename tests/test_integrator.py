@@ -104,3 +104,44 @@ def test_the_error_norm_sum_written_out_is_the_mean():
                 assert ("reduce_sum" in program) == (n > written_out)
             scalar = jnp.asarray(2.5)  # a one-component state passed as a scalar
             assert float(dopri8._mean_of(scalar)) == 2.5
+
+
+def _oscillator_at(position, velocity, n):
+    """The oscillator's field in a state of n components, its position and velocity at the
+    given indices, every other component a quadrature of position^2 (read by nothing)."""
+
+    def field(y, omega):
+        x, v = y[..., position], y[..., velocity]
+        rates = [x**2] * n
+        rates[position], rates[velocity] = v, -(omega**2) * x
+        return jnp.stack(rates, axis=-1)
+
+    return field
+
+
+@pytest.mark.parametrize("position, velocity", [(0, 1), (1, 2), (2, 3), (3, 0)])
+def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, velocity):
+    """`rk_step(..., reads=...)` forms its stage arguments only in the components that the
+    field reads (at the start, in the middle, at the end of the state, or split); its step,
+    error estimate and last stage are the full step's, alone and under `vmap`, to the
+    rounding of a 14-term sum (the components its field never reads take y's own value in
+    the stage arguments, which nothing reads)."""
+    field, omega = _oscillator_at(position, velocity, 4), 1.3
+    rng = np.random.default_rng(position)
+    ys = jnp.asarray(rng.uniform(-1.0, 1.0, (6, 4)))
+    hs = jnp.asarray(rng.uniform(0.01, 0.8, 6))
+    reads = tuple(sorted((position, velocity)))
+
+    def both(y, h):
+        k = field(y, omega)
+        return rk_step(field, y, h, k, omega), rk_step(field, y, h, k, omega, reads=reads)
+
+    for full, partial in (jax.vmap(both)(ys, hs), both(ys[0], hs[0])):
+        for a, b in zip(full, partial):
+            np.testing.assert_allclose(b, a, rtol=14 * 2.3e-16, atol=1e-17)
+    # and the runs cover the state: gathered apart and put back, it is the state
+    runs = dopri8._runs(reads, 4)
+    y = ys[0]
+    back = dopri8._scatter(dopri8._gather(y, runs, True), dopri8._gather(y, runs, False), runs)
+    np.testing.assert_array_equal(back, y)
+    np.testing.assert_array_equal(dopri8._gather(y, runs, True), y[jnp.asarray(reads)])

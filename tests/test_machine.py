@@ -112,6 +112,29 @@ def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
         assert float(jnp.max(excess)) <= 0.0, (case, float(jnp.max(jnp.abs(g - e) / scale)))
 
 
+@pytest.mark.parametrize("capillary", ["willett", "willett-full"])
+@pytest.mark.parametrize("number", range(4))
+def test_the_field_reads_only_its_declared_components(number, capillary):
+    """`machine_field.FIELD_READS` (the components whose stage sums the machine forms) is
+    what the field depends on: at random states of every phase, with either bridge law and
+    drag, its Jacobian (by JAX, through `_field_terms`) is exactly zero in every other
+    column, and each declared column is nonzero in some phase."""
+    drag = "stokes" if capillary == "willett" else "schiller-naumann"
+    params = im.Params(h_film=20e-6, eta=0.05, capillary=capillary, drag=drag)
+    coef = laws.Coefficients.from_params(params)
+    L, V = jnp.asarray(3e-6), jnp.asarray(0.4)
+    args = (machine_field._switches(jnp.asarray(number), L, V, coef, False), coef)
+    ys = jnp.asarray(_states(np.random.default_rng(20 + number), 20, number in (1, 2)))
+    jacobians = jax.vmap(jax.jacfwd(lambda y: machine_field._field_terms(y, args)["value"]))(ys)
+    unread = [i for i in range(7) if i not in machine_field.FIELD_READS]
+    np.testing.assert_array_equal(jacobians[:, :, unread], 0.0)
+    read = np.abs(np.asarray(jacobians[:, :, list(machine_field.FIELD_READS)])).max(axis=(0, 1))
+    # the gap is read out of the coast (whose pull is constant), the clock's extra in the
+    # contact only (its quartic clock)
+    expected = [number != 2, True, number == 1]
+    assert list(read > 0) == expected, read
+
+
 def _draw(rng):
     """Wide but physical parameters (a film for half of them), and an impact speed."""
     film = rng.uniform() < 0.5

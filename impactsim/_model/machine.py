@@ -36,7 +36,15 @@ from .._solver.events import crossed, event_in_step, first_true
 from .laws import Coefficients
 from .machine_creep import _creep_through_film
 from .machine_creep import may_creep as may_creep  # the machine's: impact, drop, fits import it
-from .machine_field import DONE, IN_APPROACH, IN_CONTACT, _conditions, _field, _switches
+from .machine_field import (
+    DONE,
+    FIELD_READS,
+    IN_APPROACH,
+    IN_CONTACT,
+    _conditions,
+    _field,
+    _switches,
+)
 from .machine_state import _end_phase, _overlap_unit, _Problem, _State, _Stepper
 from .params import Params
 from .phases import creeps
@@ -51,7 +59,7 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
     """One trial step: accepted, rejected, or (accepted but crossing an event surface) kept
     for location, which ends the member's integration in this round."""
     h = jax.lax.stop_gradient(st.h)
-    y1, err, k1 = rk_step(_field, st.y, h, st.k, args)
+    y1, err, k1 = rk_step(_field, st.y, h, st.k, args, reads=FIELD_READS)
     accept, h_next = control_step(st.y, y1, err, h, st.rejected, problem.rtol, problem.atol)
     # Formed once, behind a barrier: XLA otherwise copies the conditions (`at_rest`'s above
     # all) into every fusion that reads them, 8 % of the step's instructions (bench_ab.py)
@@ -102,7 +110,9 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     fired = jnp.arange(3) == st.index
     # the conditions read the gap and the speed only: the interpolant keeps those two
     firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
-    fraction, index, y_event = event_in_step(*firing_step, hit, components=(0, 1))
+    fraction, index, y_event = event_in_step(
+        *firing_step, hit, components=(0, 1), reads=FIELD_READS
+    )
     t_event = st.t + fraction * h
     located = dataclasses.replace(
         state, stepper=dataclasses.replace(st, index=index.astype(jnp.int32))

@@ -76,6 +76,11 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
     )
 
 
+# The state's components that the field reads: the gap, the speed and the clock's extra
+# (the losses, y[2:6], are quadratures that nothing in the field depends on)
+FIELD_READS = (0, 1, 6)
+
+
 def _field_terms(y, args) -> dict:
     """The field's value and the intermediate terms that its JVP reads (`_field`)."""
     sw, coef = args

@@ -49,10 +49,52 @@ def _combine(coefficients, ks):
     return total
 
 
-def _stages_unrolled(rhs, y, h, k0, args):
-    ks = [k0]
+def _runs(indices, n):
+    """`indices` of a state of n components as runs `(start, stop, read)` covering 0..n."""
+    runs, start = [], 0
+    for i in range(1, n + 1):
+        if i == n or ((i in indices) != (start in indices)):
+            runs.append((start, i, start in indices))
+            start = i
+    return runs
+
+
+def _gather(x, runs, read):
+    """The components of x in the runs marked `read` (or not), as one array."""
+    parts = [x[..., start:stop] for start, stop, r in runs if r == read]
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+
+
+def _scatter(read_part, other_part, runs):
+    """The inverse of `_gather`: the full state from its read and other components."""
+    parts, at = [], {True: 0, False: 0}
+    for start, stop, read in runs:
+        source = read_part if read else other_part
+        parts.append(source[..., at[read] : at[read] + stop - start])
+        at[read] += stop - start
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+
+
+def _stages_unrolled(rhs, y, h, k0, args, reads=None):
+    if reads is None:
+        ks = [k0]
+        for a_row in _tableau().A:
+            ks.append(rhs(y + h * _combine(a_row, ks), args))
+        return jnp.stack(ks)
+    # Only the components that the field reads are summed into its stage arguments. Why: a
+    # state that carries quadratures (the impact's losses, 4 of its 7 components) integrates
+    # components that its field never reads, and XLA formed their stage sums all the same.
+    # The field's values are held apart (a barrier): XLA would otherwise fuse each stage's
+    # field into every later stage that reads a part of it (the machine's step loop 4x
+    # slower). The components apart take y's own value in the stage arguments.
+    runs = _runs(reads, y.shape[-1])
+    z, others = _gather(y, runs, True), _gather(y, runs, False)
+    ks, kz = [k0], [_gather(k0, runs, True)]
     for a_row in _tableau().A:
-        ks.append(rhs(y + h * _combine(a_row, ks), args))
+        k = rhs(_scatter(z + h * _combine(a_row, kz), others, runs), args)
+        k = jax.lax.optimization_barrier(k)
+        ks.append(k)
+        kz.append(_gather(k, runs, True))
     return jnp.stack(ks)
 
 
@@ -67,7 +109,7 @@ def _stages_looped(rhs, y, h, k0, args):
     return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
 
 
-def rk_stages(rhs, y, h, k0, args, looped=False):
+def rk_stages(rhs, y, h, k0, args, looped=False, reads=None):
     """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
 
     `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
@@ -76,12 +118,18 @@ def rk_stages(rhs, y, h, k0, args, looped=False):
     taken once per phase, cost an impact batch 20-50 % more run time looped (measured:
     benchmarks/README.md), so only scalar problems whose run time does not matter loop.
     """
-    return (_stages_looped if looped else _stages_unrolled)(rhs, y, h, k0, args)
+    if looped:
+        return _stages_looped(rhs, y, h, k0, args)
+    return _stages_unrolled(rhs, y, h, k0, args, reads)
 
 
-def rk_step(rhs, y, h, k0, args, looped=False):
-    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1))."""
-    ks = rk_stages(rhs, y, h, k0, args, looped)
+def rk_step(rhs, y, h, k0, args, looped=False, reads=None):
+    """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1)).
+
+    `reads`: the components of y that `rhs` reads (all by default); the others are only
+    integrated, and their stage sums are skipped (`_stages_unrolled`; a looped step sums
+    them all)."""
+    ks = rk_stages(rhs, y, h, k0, args, looped, reads)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
     y1 = y + h * _combine(_tableau().B, ks)
     err = h * _combine(_tableau().B_ERR, ks)

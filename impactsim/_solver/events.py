@@ -53,19 +53,21 @@ def event_in_step(
     *,
     components=None,
     looped=False,
+    reads=None,
 ):
     """The event inside the step of size h from y that crossed it, exactly on its surface.
 
     `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
     `fired`: one flag per condition, the one that crossed at the end; `components`: the
-    state components the conditions read (the interpolant keeps only those). The step's
-    stages are formed again (held constant), the event located on their interpolant
-    (`locate_in_step`), then one step to it and Newton on the surface (`newton_to_event`).
+    state components the conditions read (the interpolant keeps only those); `reads`: those
+    that `rhs` reads (`dopri8.rk_step`). The step's stages are formed again (held
+    constant), the event located on their interpolant (`locate_in_step`), then one step to
+    it and Newton on the surface (`newton_to_event`).
 
     Returns `(fraction, index, y_event)`: the event's fraction of the step, which condition
     fires, and the state there.
     """
-    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
+    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped, reads=reads))
     interpolant = Interpolant(y, h, ks, components)
     theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, active)
 
@@ -80,7 +82,7 @@ def event_in_step(
     def newton_from_step(carry):
         rnd, theta, _, _ = carry
         theta = jax.lax.stop_gradient(theta)
-        y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
+        y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped, reads=reads)
 
         # the second derivative along the solution, f' f: one JVP of the field
         def curvature():
