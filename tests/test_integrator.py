@@ -145,3 +145,23 @@ def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, v
     back = dopri8._scatter(dopri8._gather(y, runs, True), dopri8._gather(y, runs, False), runs)
     np.testing.assert_array_equal(back, y)
     np.testing.assert_array_equal(dopri8._gather(y, runs, True), y[jnp.asarray(reads)])
+
+
+def test_the_controller_factor_is_the_eighth_root():
+    """The step-size factor, 0.9 error^(-1/8) taken as three square roots, against numpy's
+    power over errors from 1e-14 to 1e4, to 4 ulp; clipped to [0.2, 10] (1 after a
+    rejection), and an error of 0 or not finite handled as before."""
+    errors = np.geomspace(1e-14, 1e4, 200)
+    h = 0.37
+    # one-component states whose error norm is `errors`: err / (atol + rtol |y|) with y = 0
+    accept, h_next = jax.vmap(
+        lambda e: dopri8.control_step(jnp.zeros(1), jnp.zeros(1), e[None], h, False, 1.0, 1.0)
+    )(jnp.asarray(errors))
+    expected = h * np.clip(0.9 * np.power(errors, -1.0 / 8.0), 0.2, 10.0)
+    np.testing.assert_allclose(h_next, expected, rtol=4 * 2.3e-16)
+    np.testing.assert_array_equal(accept, errors <= 1.0)
+    rejected = dopri8.control_step(jnp.zeros(1), jnp.zeros(1), jnp.full(1, 1e-6), h, True, 1, 1)
+    assert float(rejected[1]) == pytest.approx(h)  # no growth right after a rejection
+    for odd, factor in ((0.0, 10.0), (np.inf, 0.2), (np.nan, 0.2)):
+        _, h_odd = dopri8.control_step(jnp.zeros(1), jnp.zeros(1), jnp.full(1, odd), h, False, 1, 1)
+        assert float(h_odd) == pytest.approx(h * factor)

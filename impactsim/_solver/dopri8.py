@@ -37,7 +37,6 @@ def _tableau() -> _Tableau:
     return _Tableau()
 
 
-_ORDER = 8
 _SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
 
 
@@ -190,7 +189,9 @@ def control_step(y, y1, err, h, rejected, rtol, atol):
     scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))
     error = jnp.sqrt(_mean_of((err / scale) ** 2))
     error = jnp.where(jnp.isfinite(error), error, jnp.inf)
-    factor = _SAFETY * jnp.where(error > 0, error, 1e-10) ** (-1.0 / _ORDER)
+    # error^(-1/8) (the step's order is 8) as three square roots: XLA's pow (exp and log in
+    # float64) took 6 % of the machine's step loop, as much as an evaluation of its field
+    factor = _SAFETY / jnp.sqrt(jnp.sqrt(jnp.sqrt(jnp.where(error > 0, error, 1e-10))))
     factor_max = jnp.where(rejected, 1.0, _FACTOR_MAX)
     h_next = h * jnp.clip(jax.lax.stop_gradient(factor), _FACTOR_MIN, factor_max)
     return error <= 1.0, h_next
