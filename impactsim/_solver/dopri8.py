@@ -79,7 +79,7 @@ def _stages_unrolled(rhs, y, h, k0, args, reads=None):
         ks = [k0]
         for a_row in _tableau().A:
             ks.append(rhs(y + h * _combine(a_row, ks), args))
-        return jnp.stack(ks)
+        return ks
     # Only the components that the field reads are summed into its stage arguments. Why: a
     # state that carries quadratures (the impact's losses, 4 of its 7 components) integrates
     # components that its field never reads, and XLA formed their stage sums all the same.
@@ -94,7 +94,7 @@ def _stages_unrolled(rhs, y, h, k0, args, reads=None):
         k = jax.lax.optimization_barrier(k)
         ks.append(k)
         kz.append(_gather(k, runs, True))
-    return jnp.stack(ks)
+    return ks
 
 
 def _stages_looped(rhs, y, h, k0, args):
@@ -109,7 +109,8 @@ def _stages_looped(rhs, y, h, k0, args):
 
 
 def rk_stages(rhs, y, h, k0, args, looped=False, reads=None):
-    """The 14 stages of a Dopri8 step, stacked (14, n); FSAL: the last is rhs(y1).
+    """The 14 stages of a Dopri8 step: a list (unrolled; XLA copied a stack of them in
+    every event location), or stacked (14, n) when looped. FSAL: the last is rhs(y1).
 
     `looped`: the stages in a `fori_loop`, one copy of the field in the program instead
     of 13 (trace, lowering and XLA compile shrink), but several times slower per step
@@ -149,10 +150,10 @@ class Interpolant(eqx.Module):
     coefficients: list[Float[Array, " n"]]  # highest power first, as `jnp.polyval`
 
     def __init__(self, y, h, ks, components=None):
+        stages = list(ks)  # a list of stages, or their stack
         if components is not None:
-            y, ks = y[jnp.asarray(components)], ks[:, jnp.asarray(components)]
+            y, stages = y[jnp.asarray(components)], [k[jnp.asarray(components)] for k in stages]
         self.y, self.h = y, h
-        stages = list(ks)
         self.coefficients = [_combine(column, stages) for column in _tableau().DENSE.T]
 
     def __call__(self, theta):
