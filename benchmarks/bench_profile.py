@@ -2,7 +2,8 @@
 `jit(vmap(impact))` (or of its Jacobian over eps, Vt and delta).
 
 JAX's profiler records every XLA kernel the program runs. The step loop's kernels are those
-run once per iteration (the largest count that at least 20 kernels share); the table gives
+run once per iteration (of the call counts that at least 20 kernels share, the one that takes
+the most time); the table gives
 their share of the loop's time by kind (XLA names a fusion by its leading operations:
 `multiply_add_fusion` are mostly stage sums, `multiply_divide_fusion` the force law,
 `select_select_fusion` the carries chosen per member, `bitcast_concatenate_fusion` a stage's
@@ -128,10 +129,16 @@ def kernel_times(trace_events) -> tuple[collections.Counter, collections.Counter
 
 
 def step_loop(calls, micros, min_kernels: int = 20):
-    """The step loop's kernels: those with the largest call count that at least
-    `min_kernels` kernels share. Returns (calls per kernel, {name: microseconds})."""
+    """The step loop's kernels: of the call counts that at least `min_kernels` kernels
+    share, the one whose kernels take the most time. (Not the largest count: in the jac3
+    program the event location's Newton loop runs more often than the step loop, with
+    fewer and cheaper kernels.) Returns (calls per kernel, {name: microseconds})."""
     shared = collections.Counter(calls.values())
-    top = max((c for c, k in shared.items() if k >= min_kernels), default=0)
+    time_of = collections.Counter()
+    for name, count in calls.items():
+        time_of[count] += micros[name]
+    counts = [c for c, k in shared.items() if k >= min_kernels and c > 0]
+    top = max(counts, key=lambda c: time_of[c], default=0)
     return top, {name: micros[name] for name in calls if calls[name] == top}
 
 

@@ -63,3 +63,28 @@ ENTRY %main (x: f64[8]) -> f64[8] {
 """
     assert bench_ab.step_loop_instructions(hlo) == 5
     assert bench_ab.step_loop_instructions("ENTRY %main () -> f64[] {\n}\n") == 0
+
+
+def test_the_profiles_step_loop_is_the_costliest_shared_call_count():
+    """`bench_profile.step_loop` on made-up kernel counts: of the call counts that at least
+    `min_kernels` kernels share, the one that takes the most time (the jac3 program's event
+    location runs more iterations than its step loop, with fewer and cheaper kernels), not
+    the largest count; a count below `min_kernels` kernels is never the loop."""
+    import importlib.util
+
+    from benchmark_runs import BENCHMARKS
+
+    spec = importlib.util.spec_from_file_location("bench_profile", BENCHMARKS / "bench_profile.py")
+    bench_profile = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_profile)
+    calls, micros = {}, {}
+    for i in range(30):  # the step loop: 30 kernels, 138 calls each, 10 us a call
+        calls[f"step.{i}"], micros[f"step.{i}"] = 138, 1380.0
+    for i in range(25):  # a longer, cheaper loop: 25 kernels, 171 calls, 1 us a call
+        calls[f"newton.{i}"], micros[f"newton.{i}"] = 171, 171.0
+    for i in range(3):  # three costly kernels that run more often still
+        calls[f"other.{i}"], micros[f"other.{i}"] = 500, 1e6
+    count, loop = bench_profile.step_loop(calls, micros, min_kernels=20)
+    assert count == 138
+    assert sorted(loop) == sorted(f"step.{i}" for i in range(30))
+    assert bench_profile.step_loop({}, {}, min_kernels=20) == (0, {})
