@@ -32,7 +32,7 @@ except ImportError:  # pragma: no cover
     distributed = None
 
 PARAMS = im.Params()
-CHUNK = 128  # one block: one row of 128 speeds
+CHUNK = 128  # blocks of 128 points: over this grid, every Vt at 22 speeds (6 blocks)
 SPEEDS = np.linspace(0.03, 1.5, CHUNK)  # the lowest are captured by the bridge
 VOLUMES = np.array([0.0, 0.01, 0.1, 0.25, 0.5])
 
@@ -50,7 +50,7 @@ def reference():
 def test_sweep_equals_single_impacts(reference):
     ds = reference
     assert ds.sizes == {"Vt": len(VOLUMES), "v_in": CHUNK}
-    assert ds.attrs["computed_blocks"] == len(VOLUMES)
+    assert ds.attrs["computed_blocks"] == 6
     assert ds.Vt.attrs["units"] == "(V / R^3)" and ds.v_in.attrs["units"] == "m/s"
     assert ds.attrs["param_eps"] == 0.82 and ds.attrs["fixed_parameters"]
     rng = np.random.default_rng(0)
@@ -76,14 +76,40 @@ def test_sweep_equals_single_impacts(reference):
 def test_blocks_and_padding_do_not_change_results(reference):
     """Blocks that cut the other way, and a padded last block, give the same numbers."""
     spec = make_spec(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK)
-    assert spec.block == (1, CHUNK) and spec.num_blocks == len(VOLUMES)
+    # a block spans few speeds (every Vt, 22 speeds), 6 blocks of 110 points
+    assert spec.block == (5, 22) and spec.num_blocks == 6
     grid = {"v_in": SPEEDS[:120], "Vt": VOLUMES[:4]}
     spec = make_spec(PARAMS, grid, chunk=CHUNK)
-    assert spec.block == (32, 4) and spec.num_blocks == 4  # the last: 24 x 4, padded to 128
+    assert spec.block == (30, 4) and spec.num_blocks == 4
     cut = sweep(PARAMS, grid, chunk=CHUNK, progress=False)
     np.testing.assert_array_equal(
         cut.v_out.transpose("Vt", "v_in").values, reference.v_out.values[:4, :120]
     )
+
+
+def test_a_block_spans_as_few_speeds_as_the_chunk_allows():
+    """`spec._block_shape`: at most `chunk` points; the impact speed's axis, wherever it
+    stands in the grid, takes the fewest values (the others whole while they fit); the
+    cut axis shared out evenly (no block less than a row short of the others); without a
+    speed axis, the trailing dimensions whole as before."""
+    from impactsim._sweep.spec import _block_shape
+
+    cases = [
+        ((10_000, 100), 4096, 1, (3334, 1)),  # every Vt of one speed per block, 3 blocks
+        ((100, 10_000), 4096, 0, (1, 3334)),  # the speed first in the grid: the same
+        ((1000, 100), 4096, 1, (1000, 4)),  # all of Vt, 4 speeds
+        ((7, 9, 50), 100, 2, (7, 9, 1)),
+        ((7, 50, 9), 1000, 1, (7, 13, 9)),  # 63 points a speed: 15 fit, 4 blocks of 13
+        ((300,), 128, 0, (100,)),  # 3 even blocks, not 128 + 128 + 44
+        ((5, 128), 128, None, (1, 128)),  # no speed axis: the trailing dimension whole
+    ]
+    for shape, chunk, first, expected in cases:
+        block = _block_shape(shape, chunk, first)
+        assert block == expected, (shape, chunk, first, block)
+        assert int(np.prod(block)) <= chunk
+        blocks = [-(-n // b) for n, b in zip(shape, block)]
+        # even: the last block along every axis is at most one block's worth short
+        assert all(b * (k - 1) < n <= b * k for n, b, k in zip(shape, block, blocks))
 
 
 def test_bad_requests_fail_clearly():
@@ -135,12 +161,12 @@ def test_zarr_store_resumes_without_recomputing(reference, tmp_path):
         small_sweep(out=store, on_block=stop_after_two)
     computed = []
     ds = small_sweep(out=store, on_block=computed.append)
-    assert ds.attrs["resumed_blocks"] == 2 and ds.attrs["computed_blocks"] == 3
-    assert sorted(computed) == sorted(set(range(len(VOLUMES))) - set(seen))
+    assert ds.attrs["resumed_blocks"] == 2 and ds.attrs["computed_blocks"] == 4
+    assert sorted(computed) == sorted(set(range(6)) - set(seen))
     for name in reference.data_vars:
         np.testing.assert_array_equal(ds[name].values, reference[name].values)
     again = small_sweep(out=store, on_block=computed.append)  # finished: nothing to do
-    assert again.attrs["computed_blocks"] == 0 and len(computed) == 3
+    assert again.attrs["computed_blocks"] == 0 and len(computed) == 4
     reopened = xr.open_zarr(store)  # an ordinary xarray store with units
     assert reopened.v_out.attrs["units"] == "m/s" and reopened.sizes["v_in"] == CHUNK
     with pytest.raises(ValueError, match="holds a different sweep"):
@@ -148,7 +174,7 @@ def test_zarr_store_resumes_without_recomputing(reference, tmp_path):
 
 
 def test_memory_stays_at_one_block(tmp_path):
-    """A sweep 10x larger than another, block for block the same, peaks at the same memory:
+    """A sweep 10x larger than another, in blocks of the same size, peaks at the same memory:
     one compiled program (its working memory is one block's), live device arrays of at
     most one block at every block boundary, and host memory that does not grow from the
     first block to the last (tracemalloc sees numpy's buffers, zarr's and xarray's)."""
@@ -168,7 +194,7 @@ def test_memory_stays_at_one_block(tmp_path):
         sweep(PARAMS, grid, chunk=CHUNK, out=tmp_path / f"{n}-{len(growth)}", on_block=at_block)
         growth[-1] = tracemalloc.get_traced_memory()[1] - growth[-1]
         tracemalloc.stop()
-    assert len(live) == 48
+    assert len(live) == 4 + 4 + 43  # blocks of 4 x 32 points, then of 40 x 3
     assert max(live[4:]) <= min(live[4:]) + one_block, live
     held = 36 * CHUNK * 9 * 8  # what holding the larger sweep's results would add
     assert growth[2] < growth[1] + 0.25 * held, growth
@@ -283,7 +309,7 @@ def test_dask_sweep_equals_local_and_survives_a_killed_worker(tmp_path):
             timeout=600,
         )
         assert killed and killed["in_flight"] > 0, killed
-        assert survived.attrs["computed_blocks"] == 12
+        assert survived.attrs["computed_blocks"] == 13  # of 12 x 10 points
     for name in local.data_vars:
         np.testing.assert_array_equal(survived[name].values, local[name].values)
 

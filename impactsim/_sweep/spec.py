@@ -109,13 +109,27 @@ class SweepSpec:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _block_shape(shape: tuple[int, ...], chunk: int) -> tuple[int, ...]:
-    """The largest C-order-contiguous block of at most `chunk` points: the trailing
-    dimensions whole, then as many rows of the next as fit, ones before."""
+def _block_shape(shape: tuple[int, ...], chunk: int, first: int | None = None) -> tuple[int, ...]:
+    """The block of at most `chunk` points: the trailing dimensions whole, then as many rows
+    of the next as fit, ones before; axis `first` (the impact speed) counts as the leading
+    one, so that a block spans as few of its values as the chunk allows. The rows are
+    shared out evenly, so that the last block is not mostly padding.
+
+    Why the speed first: a block runs as long as its slowest member (its loops run in
+    lockstep), and an impact's solver steps change fastest with its speed (slow grains near
+    capture take the longest withdrawals). Over grids of 100 speeds x 1000 values of Vt,
+    eps, R or eta, blocks of 4000 points ran 1.14-1.17x the members' mean steps when each
+    held all the speeds, 1.02-1.08x when they held 10 (`benchmarks/README.md`)."""
+    order = list(range(len(shape)))
+    if first is not None:
+        order.remove(first)
+        order.insert(0, first)
     block = [1] * len(shape)
     points = 1
-    for axis in range(len(shape) - 1, -1, -1):
+    for axis in reversed(order):
         take = min(shape[axis], max(1, chunk // points))
+        if take < shape[axis]:
+            take = -(-shape[axis] // -(-shape[axis] // take))  # even rows: fewer padded
         block[axis] = take
         points *= take
         if take < shape[axis]:
@@ -210,7 +224,9 @@ def make_spec(
         values=tuple(values.values()),
         fixed=tuple(fixed.items()),
         outputs=outputs,
-        block=_block_shape(shape, chunk),
+        block=_block_shape(
+            shape, chunk, first=list(values).index("v_in") if "v_in" in values else None
+        ),
         devices=int(devices),
         bounces=int(bounces),
         solver=solver,
