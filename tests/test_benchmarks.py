@@ -68,8 +68,9 @@ ENTRY %main (x: f64[8]) -> f64[8] {
 def test_the_profiles_step_loop_is_the_costliest_shared_call_count():
     """`bench_profile.step_loop` on made-up kernel counts: of the call counts that at least
     `min_kernels` kernels share, the one that takes the most time (the jac3 program's event
-    location runs more iterations than its step loop, with fewer and cheaper kernels), not
-    the largest count; a count below `min_kernels` kernels is never the loop."""
+    location runs more iterations than its step loop, with cheaper kernels), neither the
+    largest count nor the most kernels; a count below `min_kernels` kernels is never the
+    loop."""
     import importlib.util
 
     from benchmark_runs import BENCHMARKS
@@ -80,7 +81,7 @@ def test_the_profiles_step_loop_is_the_costliest_shared_call_count():
     calls, micros = {}, {}
     for i in range(30):  # the step loop: 30 kernels, 138 calls each, 10 us a call
         calls[f"step.{i}"], micros[f"step.{i}"] = 138, 1380.0
-    for i in range(25):  # a longer, cheaper loop: 25 kernels, 171 calls, 1 us a call
+    for i in range(40):  # a longer loop of more, cheaper kernels: 171 calls, 1 us a call
         calls[f"newton.{i}"], micros[f"newton.{i}"] = 171, 171.0
     for i in range(3):  # three costly kernels that run more often still
         calls[f"other.{i}"], micros[f"other.{i}"] = 500, 1e6

@@ -119,18 +119,28 @@ def _oscillator_at(position, velocity, n):
     return field
 
 
-@pytest.mark.parametrize("position, velocity", [(0, 1), (1, 2), (2, 3), (3, 0)])
-def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, velocity):
+@pytest.mark.parametrize(
+    "position, velocity, reads",
+    [
+        (0, 1, (0, 1)),  # at the start of the state
+        (1, 2, (2, 1)),  # in the middle, named out of order
+        (2, 3, (-2, -1)),  # at the end, counted from it
+        (3, 0, (0, 3)),  # split across the quadratures
+        (0, 2, (0, 2, 3)),  # more than the field reads
+        (1, 3, (0, 1, 2, 3)),  # everything: the plain step
+    ],
+)
+def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, velocity, reads):
     """`rk_step(..., reads=...)` forms its stage arguments only in the components that the
-    field reads (at the start, in the middle, at the end of the state, or split); its step,
-    error estimate and last stage are the full step's, alone and under `vmap`, to the
-    rounding of a 14-term sum (the components its field never reads take y's own value in
-    the stage arguments, which nothing reads)."""
+    field reads (at the start, in the middle, at the end of the state, split, named out of
+    order or from the end, more of them, all); its step, error estimate and last stage are
+    the full step's, alone and under `vmap`, to the rounding of a 14-term sum (the
+    components its field never reads take y's own value in the stage arguments, which
+    nothing reads); and so are their derivatives by `jacfwd` in y and h."""
     field, omega = _oscillator_at(position, velocity, 4), 1.3
     rng = np.random.default_rng(position)
     ys = jnp.asarray(rng.uniform(-1.0, 1.0, (6, 4)))
     hs = jnp.asarray(rng.uniform(0.01, 0.8, 6))
-    reads = tuple(sorted((position, velocity)))
 
     def both(y, h):
         k = field(y, omega)
@@ -139,12 +149,46 @@ def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, v
     for full, partial in (jax.vmap(both)(ys, hs), both(ys[0], hs[0])):
         for a, b in zip(full, partial):
             np.testing.assert_allclose(b, a, rtol=14 * 2.3e-16, atol=1e-17)
+    full, partial = jax.jacfwd(both, argnums=(0, 1))(ys[1], hs[1])
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(partial)):
+        np.testing.assert_allclose(b, a, rtol=1e-14, atol=1e-15)
     # and the runs cover the state: gathered apart and put back, it is the state
-    runs = dopri8._runs(reads, 4)
-    y = ys[0]
-    back = dopri8._scatter(dopri8._gather(y, runs, True), dopri8._gather(y, runs, False), runs)
-    np.testing.assert_array_equal(back, y)
-    np.testing.assert_array_equal(dopri8._gather(y, runs, True), y[jnp.asarray(reads)])
+    chosen = dopri8._read_set(reads, 4)
+    if chosen is not None:
+        runs = dopri8._runs(chosen, 4)
+        y = ys[0]
+        back = dopri8._scatter(dopri8._gather(y, runs, True), dopri8._gather(y, runs, False), runs)
+        np.testing.assert_array_equal(back, y)
+        np.testing.assert_array_equal(dopri8._gather(y, runs, True), y[jnp.asarray(sorted(chosen))])
+
+
+def test_a_step_with_reads_at_the_edges():
+    """`reads` that name nothing (a field of constants: every component a quadrature), a
+    scalar state, and an index out of range (refused, not taken as unread)."""
+    rng = np.random.default_rng(7)
+    y = jnp.asarray(rng.uniform(-1.0, 1.0, 3))
+
+    def constant(y, args):
+        return jnp.asarray([1.0, -2.0, 0.5]) + 0.0 * y
+
+    k = constant(y, None)
+    plain, nothing = (
+        rk_step(constant, y, 0.4, k, None),
+        rk_step(constant, y, 0.4, k, None, reads=()),
+    )
+    for a, b in zip(plain, nothing):
+        np.testing.assert_array_equal(b, a)
+
+    def decay(y, args):
+        return -y
+
+    scalar = jnp.asarray(0.8)
+    np.testing.assert_array_equal(
+        rk_step(decay, scalar, 0.1, decay(scalar, None), None, reads=(0,))[0],
+        rk_step(decay, scalar, 0.1, decay(scalar, None), None)[0],
+    )
+    with pytest.raises(IndexError):
+        rk_step(decay, y, 0.1, decay(y, None), None, reads=(0, 3))
 
 
 def test_the_controller_factor_is_the_eighth_root():

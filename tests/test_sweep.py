@@ -32,7 +32,7 @@ except ImportError:  # pragma: no cover
     distributed = None
 
 PARAMS = im.Params()
-CHUNK = 128  # blocks of 128 points: over this grid, every Vt at 22 speeds (6 blocks)
+CHUNK = 128  # at most 128 points a block: over this grid, every Vt at 22 speeds (6 blocks)
 SPEEDS = np.linspace(0.03, 1.5, CHUNK)  # the lowest are captured by the bridge
 VOLUMES = np.array([0.0, 0.01, 0.1, 0.25, 0.5])
 
@@ -74,7 +74,8 @@ def test_sweep_equals_single_impacts(reference):
 
 
 def test_blocks_and_padding_do_not_change_results(reference):
-    """Blocks that cut the other way, and a padded last block, give the same numbers."""
+    """Blocks that cut the other way give the same numbers (and the reference's last block,
+    18 speeds in a block of 22, is padded)."""
     spec = make_spec(PARAMS, {"Vt": VOLUMES, "v_in": SPEEDS}, chunk=CHUNK)
     # a block spans few speeds (every Vt, 22 speeds), 6 blocks of 110 points
     assert spec.block == (5, 22) and spec.num_blocks == 6
@@ -95,7 +96,7 @@ def test_a_block_spans_as_few_speeds_as_the_chunk_allows():
     from impactsim._sweep.spec import _block_shape
 
     cases = [
-        ((10_000, 100), 4096, 1, (3334, 1)),  # every Vt of one speed per block, 3 blocks
+        ((10_000, 100), 4096, 1, (3334, 1)),  # one speed a block, 3 blocks a speed
         ((100, 10_000), 4096, 0, (1, 3334)),  # the speed first in the grid: the same
         ((1000, 100), 4096, 1, (1000, 4)),  # all of Vt, 4 speeds
         ((7, 9, 50), 100, 2, (7, 9, 1)),
@@ -107,9 +108,9 @@ def test_a_block_spans_as_few_speeds_as_the_chunk_allows():
         block = _block_shape(shape, chunk, first)
         assert block == expected, (shape, chunk, first, block)
         assert int(np.prod(block)) <= chunk
-        blocks = [-(-n // b) for n, b in zip(shape, block)]
-        # even: the last block along every axis is at most one block's worth short
-        assert all(b * (k - 1) < n <= b * k for n, b, k in zip(shape, block, blocks))
+        # even: along every axis the fewest rows for its number of blocks
+        for n, b in zip(shape, block):
+            assert b == -(-n // -(-n // b)), (shape, block)
 
 
 def test_bad_requests_fail_clearly():

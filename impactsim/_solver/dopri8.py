@@ -48,6 +48,13 @@ def _combine(coefficients, ks):
     return total
 
 
+def _read_set(reads, n):
+    """`reads` as a set of the component indices of a state of n (negative ones from the
+    end; out of range an IndexError), or None where it names every component."""
+    chosen = frozenset(range(n)[i] for i in reads)
+    return None if len(chosen) == n else chosen
+
+
 def _runs(indices, n):
     """`indices` of a state of n components as runs `(start, stop, read)` covering 0..n."""
     runs, start = [], 0
@@ -61,6 +68,8 @@ def _runs(indices, n):
 def _gather(x, runs, read):
     """The components of x in the runs marked `read` (or not), as one array."""
     parts = [x[..., start:stop] for start, stop, r in runs if r == read]
+    if not parts:  # a field that reads nothing, or (the other side) everything
+        return x[..., :0]
     return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
 
 
@@ -75,6 +84,8 @@ def _scatter(read_part, other_part, runs):
 
 
 def _stages_unrolled(rhs, y, h, k0, args, reads=None):
+    if reads is not None:  # a scalar state, or all of it read: the plain stages
+        reads = _read_set(reads, y.shape[-1]) if jnp.ndim(y) > 0 else None
     if reads is None:
         ks = [k0]
         for a_row in _tableau().A:
@@ -152,7 +163,8 @@ class Interpolant(eqx.Module):
     def __init__(self, y, h, ks, components=None):
         stages = list(ks)  # a list of stages, or their stack
         if components is not None:
-            y, stages = y[jnp.asarray(components)], [k[jnp.asarray(components)] for k in stages]
+            kept = jnp.asarray(components)
+            y, stages = y[kept], [k[kept] for k in stages]
         self.y, self.h = y, h
         self.coefficients = [_combine(column, stages) for column in _tableau().DENSE.T]
 

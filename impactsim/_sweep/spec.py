@@ -112,14 +112,17 @@ class SweepSpec:
 def _block_shape(shape: tuple[int, ...], chunk: int, first: int | None = None) -> tuple[int, ...]:
     """The block of at most `chunk` points: the trailing dimensions whole, then as many rows
     of the next as fit, ones before; axis `first` (the impact speed) counts as the leading
-    one, so that a block spans as few of its values as the chunk allows. The rows are
-    shared out evenly, so that the last block is not mostly padding.
+    one, so that a block spans as few of its values as the chunk allows. The cut axis takes
+    the fewest rows for its number of blocks, so that the padding of the last is least.
 
     Why the speed first: a block runs as long as its slowest member (its loops run in
     lockstep), and an impact's solver steps change fastest with its speed (slow grains near
     capture take the longest withdrawals). Over grids of 100 speeds x 1000 values of Vt,
     eps, R or eta, blocks of 4000 points ran 1.14-1.17x the members' mean steps when each
-    held all the speeds, 1.02-1.08x when they held 10 (`benchmarks/README.md`)."""
+    held all the speeds, 1.02-1.08x when they held 10 (`benchmarks/README.md`). The cost:
+    where the other axes hold just over `chunk` points, a block holds about half of it
+    (4100 values of Vt: 2050 a block, where blocks across the speeds held 4000), and blocks
+    of 2048 points ran at 0.81x the rate of 4096; the lockstep's gain (1.31-1.35x) is larger."""
     order = list(range(len(shape)))
     if first is not None:
         order.remove(first)
