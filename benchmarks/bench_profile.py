@@ -3,11 +3,11 @@
 
 JAX's profiler records every XLA kernel the program runs. The step loop's kernels are those
 run once per iteration (of the call counts that at least 20 kernels share, the one that takes
-the most time); the table gives
-their share of the loop's time by kind (XLA names a fusion by its leading operations:
-`multiply_add_fusion` are mostly stage sums, `multiply_divide_fusion` the force law,
-`select_select_fusion` the carries chosen per member, `bitcast_concatenate_fusion` a stage's
-field assembled) and the costliest kernels, per iteration. Shares are taken in one run, so
+the most time); the table gives their share of the loop's time by kind (XLA names a fusion
+by its leading operations: `multiply_add_fusion` are mostly stage sums,
+`multiply_divide_fusion` the force law, `select_select_fusion` the carries chosen per member,
+`bitcast_concatenate_fusion` a stage's field assembled) and the costliest kernels, per
+iteration. Shares are taken in one run, so
 the machine's load moves them less than it moves seconds. (XLA may run two kernels at once
 on two cores, so the shares are of kernel time, not of wall time.)
 
@@ -133,11 +133,11 @@ def step_loop(calls, micros, min_kernels: int = 20):
     share, the one whose kernels take the most time. (Not the largest count: in the jac3
     program the event location's Newton loop runs more often than the step loop, with
     fewer and cheaper kernels.) Returns (calls per kernel, {name: microseconds})."""
-    shared = collections.Counter(calls.values())
-    time_of = collections.Counter()
+    shared, time_of = collections.Counter(), collections.Counter()
     for name, count in calls.items():
+        shared[count] += 1
         time_of[count] += micros[name]
-    counts = [c for c, k in shared.items() if k >= min_kernels and c > 0]
+    counts = [c for c, k in shared.items() if k >= min_kernels]
     top = max(counts, key=lambda c: time_of[c], default=0)
     return top, {name: micros[name] for name in calls if calls[name] == top}
 

@@ -4,6 +4,7 @@ The runs are split over three files so that pytest-xdist (`--dist loadfile`) can
 different workers: each starts a fresh process that compiles from an empty cache, and in one
 file they held one worker for ~11 minutes."""
 
+import importlib.util
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,14 @@ import pytest
 from helpers import fresh_env, run_python
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def load_benchmark(name: str):
+    """The benchmark script `benchmarks/<name>.py` as a module (its functions, for tests)."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def benchmark_test(runs):

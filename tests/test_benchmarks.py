@@ -3,7 +3,7 @@ measure (their numbers are not checked here: speed is measured in `benchmarks/`,
 machine, never as a test). The impact's scripts; the other scripts in the other
 `test_benchmarks*.py` files (`benchmark_runs.py`)."""
 
-from benchmark_runs import benchmark_test
+from benchmark_runs import benchmark_test, load_benchmark
 
 # (script, tiny arguments, a line its output must contain)
 test_benchmark_runs = benchmark_test(
@@ -22,13 +22,7 @@ def test_the_step_loop_is_the_largest_loop_without_a_loop_inside():
     """`bench_ab.step_loop_instructions` on a hand-written HLO text: an outer loop whose
     body holds an inner loop (not counted, however large), the inner loop's body with one
     fusion (its 3 instructions counted with the body's 2), and a smaller loop of 2."""
-    import importlib.util
-
-    from benchmark_runs import BENCHMARKS
-
-    spec = importlib.util.spec_from_file_location("bench_ab", BENCHMARKS / "bench_ab.py")
-    bench_ab = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench_ab)
+    bench_ab = load_benchmark("bench_ab")
     hlo = """\
 %fused (p: f64[8]) -> f64[8] {
   %p = f64[8] parameter(0)
@@ -71,13 +65,7 @@ def test_the_profiles_step_loop_is_the_costliest_shared_call_count():
     location runs more iterations than its step loop, with cheaper kernels), neither the
     largest count nor the most kernels; a count below `min_kernels` kernels is never the
     loop."""
-    import importlib.util
-
-    from benchmark_runs import BENCHMARKS
-
-    spec = importlib.util.spec_from_file_location("bench_profile", BENCHMARKS / "bench_profile.py")
-    bench_profile = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench_profile)
+    bench_profile = load_benchmark("bench_profile")
     calls, micros = {}, {}
     for i in range(30):  # the step loop: 30 kernels, 138 calls each, 10 us a call
         calls[f"step.{i}"], micros[f"step.{i}"] = 138, 1380.0

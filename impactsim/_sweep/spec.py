@@ -131,11 +131,12 @@ def _block_shape(shape: tuple[int, ...], chunk: int, first: int | None = None) -
     points = 1
     for axis in reversed(order):
         take = min(shape[axis], max(1, chunk // points))
-        if take < shape[axis]:
+        cut = take < shape[axis]
+        if cut:
             take = -(-shape[axis] // -(-shape[axis] // take))  # even rows: fewer padded
         block[axis] = take
         points *= take
-        if take < shape[axis]:
+        if cut:
             break
     return tuple(block)
 
