@@ -11,5 +11,6 @@ test_benchmark_runs = benchmark_test(
         ("bench_sweep.py", "--sizes 100 --devices 1 --scaling-size 100 --n-scipy 2", "impacts/s"),
         ("bench_workers.py", "--workers 1", "empty cache"),
         ("bench_random_params.py", "--n 8", "parameter sets"),
+        ("bench_blocks.py", "--rows 4 --chunk 64", "speed first (shipped)"),
     ]
 )

@@ -117,9 +117,11 @@ def _block_shape(shape: tuple[int, ...], chunk: int, first: int | None = None) -
 
     Why the speed first: a block runs as long as its slowest member (its loops run in
     lockstep), and an impact's solver steps change fastest with its speed (slow grains near
-    capture take the longest withdrawals). Over grids of 100 speeds x 1000 values of Vt,
-    eps, R or eta, blocks of 4000 points ran 1.14-1.17x the members' mean steps when each
-    held all the speeds, 1.02-1.08x when they held 10 (`benchmarks/README.md`). The cost:
+    capture take the longest withdrawals). Over grids of 1000 values x 100 speeds
+    (`benchmarks/bench_blocks.py`), blocks across every speed did 1.15-1.17x the points' own
+    steps; this rule's (1000 x 4) 1.04x for Vt, 1.11-1.12x for R and eta, but 1.17x for eps,
+    whose steps change as fast. Tiles of 10-25 speeds did 1.04-1.08x on both: a lead, not
+    taken yet. The cost:
     where the other axes hold just over `chunk` points, a block holds about half of it
     (4100 values of Vt: 2050 a block, where blocks across the speeds held 4000), and blocks
     of 2048 points ran at 0.81x the rate of 4096; the lockstep's gain (1.31-1.35x) is larger."""
