@@ -106,89 +106,65 @@ def test_the_error_norm_sum_written_out_is_the_mean():
             assert float(dopri8._mean_of(scalar)) == 2.5
 
 
-def _oscillator_at(position, velocity, n):
-    """The oscillator's field in a state of n components, its position and velocity at the
-    given indices, every other component a quadrature of position^2 (read by nothing)."""
-
-    def field(y, omega):
-        x, v = y[..., position], y[..., velocity]
-        rates = [x**2] * n
-        rates[position], rates[velocity] = v, -(omega**2) * x
-        return jnp.stack(rates, axis=-1)
-
-    return field
+_GROUPINGS = {
+    "motion and quadratures": lambda y: (y[:2], y[2:]),
+    "a dict of three": lambda y: {"x": y[:1], "v": y[1:2], "q": y[2:]},
+    "quadratures first": lambda y: [y[2:], y[:2]],
+    "one leaf": lambda y: (y,),
+}
 
 
-@pytest.mark.parametrize(
-    "position, velocity, reads",
-    [
-        (0, 1, (0, 1)),  # at the start of the state
-        (1, 2, (2, 1)),  # in the middle, named out of order
-        (2, 3, (-2, -1)),  # at the end, counted from it
-        (3, 0, (0, 3)),  # split across the quadratures
-        (0, 2, (0, 2, 3)),  # more than the field reads
-        (1, 3, (0, 1, 2, 3)),  # everything: the plain step
-    ],
-)
-def test_a_step_that_sums_only_what_the_field_reads_is_the_full_step(position, velocity, reads):
-    """`rk_step(..., reads=...)` forms its stage arguments only in the components that the
-    field reads (at the start, in the middle, at the end of the state, split, named out of
-    order or from the end, more of them, all); its step, error estimate and last stage are
-    the full step's, alone and under `vmap`, to the rounding of a 14-term sum (the
-    components its field never reads take y's own value in the stage arguments, which
-    nothing reads); and so are their derivatives by `jacfwd` in y and h."""
-    field, omega = _oscillator_at(position, velocity, 4), 1.3
-    rng = np.random.default_rng(position)
+def _as_array(tree, grouping):
+    """The inverse of a `_GROUPINGS` entry: the state's 4 components from its leaves."""
+    order = {"motion and quadratures": (0, 1), "a dict of three": ("x", "v", "q")}
+    order.update({"quadratures first": (1, 0), "one leaf": (0,)})
+    return jnp.concatenate([tree[key] for key in order[grouping]], axis=-1)
+
+
+@pytest.mark.parametrize("grouping", sorted(_GROUPINGS))
+def test_a_step_of_a_pytree_state_is_the_step_of_its_array(grouping):
+    """`rk_step` of a state held as a pytree of arrays (the machine holds its motion and its
+    losses apart) is the step of the same components in one array: step, error estimate and
+    last stage, leaf by leaf, alone and under `vmap`, to the rounding of a 14-term sum; and
+    so are their derivatives by `jacfwd` in y and h. Groupings: two leaves, a dict of
+    three, the quadratures first, a single leaf in a tuple."""
+    omega, split = 1.3, _GROUPINGS[grouping]
+
+    def tree_field(tree, omega):
+        return split(_oscillator(_as_array(tree, grouping), omega))
+
+    rng = np.random.default_rng(len(grouping))
     ys = jnp.asarray(rng.uniform(-1.0, 1.0, (6, 4)))
     hs = jnp.asarray(rng.uniform(0.01, 0.8, 6))
 
     def both(y, h):
-        k = field(y, omega)
-        return rk_step(field, y, h, k, omega), rk_step(field, y, h, k, omega, reads=reads)
+        array = rk_step(_oscillator, y, h, _oscillator(y, omega), omega)
+        tree = rk_step(tree_field, split(y), h, tree_field(split(y), omega), omega)
+        return [split(a) for a in array], list(tree)
 
-    for full, partial in (jax.vmap(both)(ys, hs), both(ys[0], hs[0])):
-        for a, b in zip(full, partial):
+    for array, tree in (jax.vmap(both)(ys, hs), both(ys[0], hs[0])):
+        assert jax.tree.structure(tree) == jax.tree.structure(array)
+        for a, b in zip(jax.tree.leaves(array), jax.tree.leaves(tree)):
             np.testing.assert_allclose(b, a, rtol=14 * 2.3e-16, atol=1e-17)
-    full, partial = jax.jacfwd(both, argnums=(0, 1))(ys[1], hs[1])
-    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(partial)):
+    array, tree = jax.jacfwd(both, argnums=(0, 1))(ys[1], hs[1])
+    for a, b in zip(jax.tree.leaves(array), jax.tree.leaves(tree)):
         np.testing.assert_allclose(b, a, rtol=1e-14, atol=1e-15)
-    # and the runs cover the state: gathered apart and put back, it is the state
-    chosen = dopri8._read_set(reads, 4)
-    if chosen is not None:
-        runs = dopri8._runs(chosen, 4)
-        y = ys[0]
-        back = dopri8._scatter(dopri8._gather(y, runs, True), dopri8._gather(y, runs, False), runs)
-        np.testing.assert_array_equal(back, y)
-        np.testing.assert_array_equal(dopri8._gather(y, runs, True), y[jnp.asarray(sorted(chosen))])
 
 
-def test_a_step_with_reads_at_the_edges():
-    """`reads` that name nothing (a field of constants: every component a quadrature), a
-    scalar state, and an index out of range (refused, not taken as unread)."""
-    rng = np.random.default_rng(7)
-    y = jnp.asarray(rng.uniform(-1.0, 1.0, 3))
-
-    def constant(y, args):
-        return jnp.asarray([1.0, -2.0, 0.5]) + 0.0 * y
-
-    k = constant(y, None)
-    plain, nothing = (
-        rk_step(constant, y, 0.4, k, None),
-        rk_step(constant, y, 0.4, k, None, reads=()),
-    )
-    for a, b in zip(plain, nothing):
-        np.testing.assert_array_equal(b, a)
-
-    def decay(y, args):
-        return -y
-
-    scalar = jnp.asarray(0.8)
-    np.testing.assert_array_equal(
-        rk_step(decay, scalar, 0.1, decay(scalar, None), None, reads=(0,))[0],
-        rk_step(decay, scalar, 0.1, decay(scalar, None), None)[0],
-    )
-    with pytest.raises(IndexError):
-        rk_step(decay, y, 0.1, decay(y, None), None, reads=(0, 3))
+def test_the_interpolant_of_a_pytree_state_and_its_edges():
+    """`Interpolant` of a pytree state, keeping a part of it by a function, is the array
+    interpolant keeping the same components by index (at theta in [0, 1]); a looped step
+    takes one array only (refused, not summed wrongly)."""
+    omega, y, h = 1.3, jnp.asarray([0.9, -0.3, 0.2, 0.0]), 0.45
+    ks = dopri8.rk_stages(_oscillator, y, h, _oscillator(y, omega), omega)
+    by_index = dopri8.Interpolant(y, h, ks, components=(0, 1))
+    tree_ks = [(k[:2], k[2:]) for k in ks]
+    by_part = dopri8.Interpolant((y[:2], y[2:]), h, tree_ks, components=lambda t: (t[0],))
+    for theta in (0.0, 0.3, 0.77, 1.0):
+        (part,) = by_part(theta)
+        np.testing.assert_allclose(part, by_index(theta), rtol=1e-15, atol=1e-16)
+    with pytest.raises(NotImplementedError):
+        rk_step(_oscillator, (y[:2], y[2:]), h, tree_ks[0], omega, looped=True)
 
 
 def test_the_controller_factor_is_the_eighth_root():

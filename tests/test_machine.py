@@ -135,6 +135,60 @@ def test_the_field_reads_only_its_declared_components(number, capillary):
     assert list(read > 0) == expected, read
 
 
+def test_the_machine_holds_the_fields_motion_apart_from_its_losses():
+    """The machine's state `(motion, losses)` is the field's 7 components split at
+    FIELD_READS (and back, exactly); `_machine_field` is the field over it, value and JVP
+    (tangents on the state and on every coefficient), at random states of every phase."""
+    y7 = jnp.arange(7.0)
+    motion, losses = machine_field._split(y7)
+    np.testing.assert_array_equal(motion, np.asarray(machine_field.FIELD_READS, float))
+    np.testing.assert_array_equal(losses, [2.0, 3.0, 4.0, 5.0])
+    np.testing.assert_array_equal(machine_field._full((motion, losses)), y7)
+    coef = laws.Coefficients.from_params(im.Params(h_film=20e-6, eta=0.05))
+    floats, static = eqx.partition(coef, eqx.is_inexact_array)
+    rng, L, V = np.random.default_rng(3), jnp.asarray(3e-6), jnp.asarray(0.4)
+    for number in range(4):
+        switches = machine_field._switches(jnp.asarray(number), L, V, coef, False)
+        for y in _states(rng, 3, number in (1, 2)):
+            y = jnp.asarray(y)
+            t_y = jnp.asarray(rng.normal(size=7))
+            t_floats = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape)), floats)
+
+            def split_field(y, floats, switches=switches):
+                args = (switches, eqx.combine(floats, static))
+                return machine_field._machine_field(machine_field._split(y), args)
+
+            def field(y, floats, switches=switches):
+                args = (switches, eqx.combine(floats, static))
+                return machine_field._split(machine_field._field(y, args))
+
+            got = jax.jvp(split_field, (y, floats), (t_y, t_floats))
+            expected = jax.jvp(field, (y, floats), (t_y, t_floats))
+            for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(got)):
+                np.testing.assert_array_equal(b, a)
+
+
+def test_a_jacobian_of_the_rebound_speed_carries_no_tangent_of_the_losses():
+    """d v_out / d (eps, Vt, delta) over a batch of 3 compiles to loops that carry no
+    tangent of the losses (f64[3 members, 3 tangents, 4 losses]): nothing reads them, and
+    the machine holds them apart so that XLA can drop them. The program that JAX hands to
+    XLA still carries them (the check can fail)."""
+    params = im.Params()
+
+    def jacobian(v):
+        def v_out(eps, Vt, delta):
+            return im.impact(params.replace(eps=eps, Vt=Vt, delta=delta), v).v_out
+
+        return jax.jacfwd(v_out, argnums=(0, 1, 2))(params.eps, params.Vt, params.delta)
+
+    lowered = jax.jit(jax.vmap(jacobian)).lower(jnp.asarray([0.3, 0.6, 0.9]))
+    handed = [line for line in lowered.as_text().splitlines() if "stablehlo.while" in line]
+    assert any("tensor<3x3x4xf64>" in line for line in handed)
+    compiled = lowered.compile().as_text().splitlines()
+    carried = [line.split(" while(")[0] for line in compiled if " while(" in line]
+    assert carried and not any("f64[3,3,4]" in line for line in carried)
+
+
 def _draw(rng):
     """Wide but physical parameters (a film for half of them), and an impact speed."""
     film = rng.uniform() < 0.5

@@ -38,11 +38,11 @@ from .machine_creep import _creep_through_film
 from .machine_creep import may_creep as may_creep  # the machine's: impact, drop, fits import it
 from .machine_field import (
     DONE,
-    FIELD_READS,
     IN_APPROACH,
     IN_CONTACT,
     _conditions,
-    _field,
+    _full,
+    _machine_field,
     _switches,
 )
 from .machine_state import _end_phase, _overlap_unit, _Problem, _State, _Stepper
@@ -59,13 +59,17 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
     """One trial step: accepted, rejected, or (accepted but crossing an event surface) kept
     for location, which ends the member's integration in this round."""
     h = jax.lax.stop_gradient(st.h)
-    y1, err, k1 = rk_step(_field, st.y, h, st.k, args, reads=FIELD_READS)
-    accept, h_next = control_step(st.y, y1, err, h, st.rejected, problem.rtol, problem.atol)
+    y1, err, k1 = rk_step(_machine_field, st.y, h, st.k, args)
+    accept, h_next = control_step(
+        _full(st.y), _full(y1), _full(err), h, st.rejected, problem.rtol, problem.atol
+    )
     # Formed once, behind a barrier: XLA otherwise copies the conditions (`at_rest`'s above
     # all) into every fusion that reads them, 8 % of the step's instructions (bench_ab.py)
     # Without a tangent: the conditions only place an event (the located state's tangent
     # comes from Newton on the step map), and a Jacobian carried all 3 per tangent per step
-    g1 = jax.lax.stop_gradient(jax.lax.optimization_barrier(_conditions(y1, args, problem.v_floor)))
+    g1 = jax.lax.stop_gradient(
+        jax.lax.optimization_barrier(_conditions(y1[0], args, problem.v_floor))
+    )
     directions = (args[0].up, False, False)
     crossings = [crossed(st.g[i], g1[i], d) & accept for i, d in enumerate(directions)]
     fired, any_hit = first_true(crossings)
@@ -79,10 +83,14 @@ def _step(st: _Stepper, args, problem: _Problem) -> _Stepper:
         RESULTS.max_steps_reached,
         RESULTS.where(out_of_time, RESULTS.time_budget_reached, st.result),
     )
+
+    def chosen(new, old):
+        return jax.tree.map(lambda a, b: jnp.where(move, a, b), new, old)
+
     return _Stepper(
         phase=jnp.where(out_of_steps | out_of_time, DONE, st.phase),
-        y=jnp.where(move, y1, st.y),
-        k=jnp.where(move, k1, st.k),
+        y=chosen(y1, st.y),
+        k=chosen(k1, st.k),
         t=t,
         h=jnp.where(any_hit, h, h_next),  # on an event: the firing step, located below
         g=jnp.where(move, g1, st.g),
@@ -103,15 +111,15 @@ def _locate_and_end(state: _State, args, problem: _Problem) -> _State:
     directions = (args[0].up, False, False)
     hit = st.located
 
-    def values(y):
-        return _conditions(y, args, problem.v_floor)
+    def values(y):  # the motion, or (in the interpolant) its gap and speed
+        return _conditions(y[0], args, problem.v_floor)
 
     h = jax.lax.stop_gradient(st.h)
     fired = jnp.arange(3) == st.index
     # the conditions read the gap and the speed only: the interpolant keeps those two
-    firing_step = (_field, values, st.y, h, st.k, args, st.g, st.g_end, fired, directions)
+    firing_step = (_machine_field, values, st.y, h, st.k, args, st.g, st.g_end, fired)
     fraction, index, y_event = event_in_step(
-        *firing_step, hit, components=(0, 1), reads=FIELD_READS
+        *firing_step, directions, hit, components=lambda y: (y[0][:2],)
     )
     t_event = st.t + fraction * h
     located = dataclasses.replace(
@@ -127,10 +135,17 @@ def _round(state: _State, problem: _Problem) -> _State:
     as much as two steps, so it is done once per round for the whole batch, not in the
     step loop, where under `vmap` some member would need it in almost every iteration."""
     args = _args(state, problem)  # fixed through the round: not carried by the step loop
+    # A member starts each round where it entered its phase: no losses yet (they are
+    # booked), and the field there is formed here. Why not carried from the last round: a
+    # carry that the step loop takes from the round loop's and gives back to it, XLA keeps
+    # even where nothing reads it, and a Jacobian of v_out never reads the losses.
+    motion = state.stepper.y[0]
+    y = (motion, anchored(jnp.zeros(4), [motion[0]]))
+    start = dataclasses.replace(state.stepper, y=y, k=_machine_field(y, args))
     stepper = jax.lax.while_loop(
         lambda st: (st.phase != DONE) & ~st.located,
         lambda st: _step(st, args, problem),
-        state.stepper,
+        start,
     )
     return _locate_and_end(dataclasses.replace(state, stepper=stepper), args, problem)
 
@@ -206,8 +221,8 @@ def run_machine(
     film = jnp.where(has_film, params.h_film, params.R)
     stepper = _Stepper(
         phase=jnp.asarray(DONE, jnp.int32),
-        y=jnp.zeros(7),
-        k=jnp.zeros(7),
+        y=(jnp.zeros(3), jnp.zeros(4)),
+        k=(jnp.zeros(3), jnp.zeros(4)),
         t=zero,
         h=zero,
         g=jnp.zeros(3),

@@ -73,11 +73,9 @@ def _creep_through_film(state: _State, creeping, film, v_in, problem: _Problem) 
 
     # under `vmap`, on the creeping members alone (`batching.run_on_active`)
     end = run_on_active(creep, creeping, (film, v_in, coef, problem.v_floor))
-    elapsed = end.duration * v_in / film  # the machine's approach carries its time in y[6]
+    elapsed = end.duration * v_in / film  # the machine's approach carries its time as well
     scales = Scales.of(film, v_in, coef.ms)
-    y = jnp.concatenate(
-        [jnp.stack([end.s / film, end.v / v_in]), end.losses / scales.E, elapsed[None]]
-    )
+    y = (jnp.stack([end.s / film, end.v / v_in, elapsed]), end.losses / scales.E)
     failed = end.result != RESULTS.successful
     # Booked here, not in the machine's first round: a member booked there would sit that
     # round out and start its contact a round behind the others, which under `vmap` costs

@@ -77,7 +77,8 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
 
 
 # The state's components that the field reads: the gap, the speed and the clock's extra
-# (the losses, y[2:6], are quadratures that nothing in the field depends on)
+# (the losses, y[2:6], are quadratures that nothing in the field depends on). The machine
+# holds them apart as its motion (`_split`, `_machine_field`).
 FIELD_READS = (0, 1, 6)
 
 
@@ -136,6 +137,48 @@ _field_written.defjvp(
 # 6-8 % slower on jax 0.12, whose generator does better with JAX's own JVP of the field
 # (`benchmarks/README.md`): each jax gets the faster
 _field = _field_written if jax.__version_info__ < (0, 11) else _field_plain
+
+
+def _full(y):
+    """The machine's state `(motion, losses)` as the field's 7 components (`_field`)."""
+    motion, losses = y
+    return jnp.concatenate([motion[:2], losses, motion[2:]])
+
+
+def _split(y7):
+    """The inverse of `_full`: `(motion, losses)` from the 7 components."""
+    return jnp.concatenate([y7[:2], y7[6:]]), y7[2:6]
+
+
+def _machine_field(y, args):
+    """`_field` over the machine's state `(motion, losses)`: (s/L, v/V, the clock's extra)
+    and the losses / (ms V^2), each its own array. Why two: the field reads the motion
+    only, and where nothing reads the losses (a Jacobian of the rebound speed), XLA drops
+    their carry and their tangents from the step loop, which it cannot do for part of one
+    array (`dopri8._stages_unrolled`): d v_out / d (eps, Vt, delta) 1.8x faster."""
+    return _held(_field(_full(y), args))
+
+
+@jax.custom_jvp
+def _held(value):
+    """`_split(value)`, the field's value held apart (an optimization barrier). Why: XLA
+    would otherwise fuse each stage's field into every later stage that reads a part of it
+    (the step loop 4x slower). The barrier is on the 7 components: split first, each part
+    would be its own fusion, every shared term of the field formed twice (2.6x slower)."""
+    return _split(jax.lax.optimization_barrier(value))
+
+
+@_held.defjvp
+def _held_jvp(primals, tangents):
+    # The tangents of the motion and of the losses held apart each on its own, so that
+    # where nothing reads the losses' tangent it is not formed at all. Where both are read
+    # (a Jacobian of the losses), the field's partials are formed in each: 1.11x slower
+    (value,), (d_value,) = primals, tangents
+    d_motion, d_losses = _split(d_value)
+    return _held(value), (
+        jax.lax.optimization_barrier(d_motion),
+        jax.lax.optimization_barrier(d_losses),
+    )
 
 
 def _conditions(y, args, v_floor):

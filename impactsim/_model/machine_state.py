@@ -22,7 +22,6 @@ from .machine_field import (
     IN_CONTACT,
     IN_WITHDRAWAL,
     _conditions,
-    _field,
     _switches,
 )
 from .phases import APPROACH, COAST, CONTACT_CLAMPED, WITHDRAWAL
@@ -35,8 +34,9 @@ class _Stepper(eqx.Module):
     """What the step loop of one member changes: its integration of the current phase."""
 
     phase: Array  # int32, IN_* or DONE
-    y: Float[Array, " 7"]
-    k: Float[Array, " 7"]  # field at y (first-same-as-last)
+    # (motion, losses): (s/L, v/V, the clock's extra) and the losses / (ms V^2)
+    y: tuple[Float[Array, " 3"], Float[Array, " 4"]]
+    k: tuple[Float[Array, " 3"], Float[Array, " 4"]]  # field at y (first-same-as-last)
     t: Scalar  # the clock variable since the phase began
     h: Scalar
     g: Float[Array, " 3"]  # the event conditions at y
@@ -80,16 +80,15 @@ def _enter(state: _State, phase, s0, v0, L, V, coef, clamp: bool, v_floor) -> _S
     L = jnp.where(done, 1.0, L)  # finite dummies: a finished member is never stepped
     V = jnp.where(done, 1.0, V)
     zero = jnp.zeros_like(s0)
-    y = jnp.stack([s0 / L, v0 / V, zero, zero, zero, zero, zero])
+    y = (jnp.stack([s0 / L, v0 / V, zero]), jnp.zeros(4) + zero)
     args = (_switches(phase, L, V, coef, clamp), coef)
     row = jnp.stack([state.time, s0, v0, L, V, zero, 1.0 + zero])
     here = (jnp.arange(4) == phase) & ~done
-    g = jax.lax.stop_gradient(_conditions(y, args, v_floor))  # as in `machine._step`
+    g = jax.lax.stop_gradient(_conditions(y[0], args, v_floor))  # as in `machine._step`
     stepper = dataclasses.replace(
         state.stepper,
         phase=phase,
-        y=y,
-        k=_field(y, args),
+        y=y,  # its field, k, is formed where the round starts (`machine._round`)
         t=zero,
         h=jnp.asarray(_H0)[jnp.minimum(phase, 3)] + zero,
         g=g,
@@ -123,8 +122,9 @@ def _end_phase(state: _State, y, t, scales: Scales, problem: _Problem) -> _State
     """Book the phase (units `scales`) that ended at (y, t) on its event, start the next."""
     coef, clamp, bridge = problem.coef, problem.clamp, problem.bridge
     phase = state.stepper.phase
-    s, v = y[0] * state.L, y[1] * state.V
-    clock_time = jnp.where(phase == IN_CONTACT, _QUARTIC.time(t, None), y[6])
+    (motion, losses) = y
+    s, v = motion[0] * state.L, motion[1] * state.V
+    clock_time = jnp.where(phase == IN_CONTACT, _QUARTIC.time(t, None), motion[2])
     duration = clock_time * state.L / state.V
     capture = state.stepper.index >= 1  # every phase's later events are captures
     ended_contact = (phase == IN_CONTACT) & ~capture
@@ -148,7 +148,7 @@ def _end_phase(state: _State, y, t, scales: Scales, problem: _Problem) -> _State
     here = jnp.arange(4) == phase
     booked = dataclasses.replace(
         state,
-        losses=state.losses + y[2:6] * scales.E + jnp.stack([release_loss, 0.0, 0.0, 0.0]),
+        losses=state.losses + losses * scales.E + jnp.stack([release_loss, 0.0, 0.0, 0.0]),
         time=state.time + duration,
         t_contact=state.t_contact
         + jnp.where((phase == IN_CONTACT) | (phase == IN_COAST), duration, 0.0),

@@ -5,6 +5,7 @@ take one step with."""
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -48,63 +49,27 @@ def _combine(coefficients, ks):
     return total
 
 
-def _read_set(reads, n):
-    """`reads` as a set of the component indices of a state of n (negative ones from the
-    end; out of range an IndexError), or None where it names every component."""
-    chosen = frozenset(range(n)[i] for i in reads)
-    return None if len(chosen) == n else chosen
+def _combine_tree(coefficients, ks):
+    """`_combine` leaf by leaf, for stages of a state that is a pytree of arrays."""
+    return jax.tree.map(lambda *leaves: _combine(coefficients, leaves), *ks)
 
 
-def _runs(indices, n):
-    """`indices` of a state of n components as runs `(start, stop, read)` covering 0..n."""
-    runs, start = [], 0
-    for i in range(1, n + 1):
-        if i == n or ((i in indices) != (start in indices)):
-            runs.append((start, i, start in indices))
-            start = i
-    return runs
+def _is_tree(y) -> bool:
+    """Whether a state is a pytree of several arrays (not one array)."""
+    return not jax.tree_util.treedef_is_leaf(jax.tree.structure(y))
 
 
-def _gather(x, runs, read):
-    """The components of x in the runs marked `read` (or not), as one array."""
-    parts = [x[..., start:stop] for start, stop, r in runs if r == read]
-    if not parts:  # a field that reads nothing, or (the other side) everything
-        return x[..., :0]
-    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
-
-
-def _scatter(read_part, other_part, runs):
-    """The inverse of `_gather`: the full state from its read and other components."""
-    parts, at = [], {True: 0, False: 0}
-    for start, stop, read in runs:
-        source = read_part if read else other_part
-        parts.append(source[..., at[read] : at[read] + stop - start])
-        at[read] += stop - start
-    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
-
-
-def _stages_unrolled(rhs, y, h, k0, args, reads=None):
-    if reads is not None:  # a scalar state, or all of it read: the plain stages
-        reads = _read_set(reads, y.shape[-1]) if jnp.ndim(y) > 0 else None
-    if reads is None:
-        ks = [k0]
-        for a_row in _tableau().A:
-            ks.append(rhs(y + h * _combine(a_row, ks), args))
-        return ks
-    # Only the components that the field reads are summed into its stage arguments. Why: a
-    # state that carries quadratures (the impact's losses, 4 of its 7 components) integrates
-    # components that its field never reads, and XLA formed their stage sums all the same.
-    # The field's values are held apart (a barrier): XLA would otherwise fuse each stage's
-    # field into every later stage that reads a part of it (the machine's step loop 4x
-    # slower). The components apart take y's own value in the stage arguments.
-    runs = _runs(reads, y.shape[-1])
-    z, others = _gather(y, runs, True), _gather(y, runs, False)
-    ks, kz = [k0], [_gather(k0, runs, True)]
+def _stages_unrolled(rhs, y, h, k0, args):
+    # A state may be a pytree of arrays, each leaf summed on its own. Why: a leaf that the
+    # field does not read (the impact's losses) has its stage sums removed by XLA as dead
+    # code, and where nothing downstream reads a leaf (a Jacobian of the rebound speed does
+    # not read the losses), its carry and tangents go too, which no slice of one array
+    # allows. (A field whose value XLA would fuse into every later stage that reads part of
+    # it holds its value apart itself: `machine_field._held`.)
+    ks = [k0]
     for a_row in _tableau().A:
-        k = rhs(_scatter(z + h * _combine(a_row, kz), others, runs), args)
-        k = jax.lax.optimization_barrier(k)
-        ks.append(k)
-        kz.append(_gather(k, runs, True))
+        stage = jax.tree.map(lambda y_i, s_i: y_i + h * s_i, y, _combine_tree(a_row, ks))
+        ks.append(rhs(stage, args))
     return ks
 
 
@@ -119,7 +84,7 @@ def _stages_looped(rhs, y, h, k0, args):
     return jax.lax.fori_loop(0, matrix.shape[0], stage, ks)
 
 
-def rk_stages(rhs, y, h, k0, args, looped=False, reads=None):
+def rk_stages(rhs, y, h, k0, args, looped=False):
     """The 14 stages of a Dopri8 step: a list (unrolled; XLA copied a stack of them in
     every event location), or stacked (14, n) when looped. FSAL: the last is rhs(y1).
 
@@ -130,20 +95,21 @@ def rk_stages(rhs, y, h, k0, args, looped=False, reads=None):
     benchmarks/README.md), so only scalar problems whose run time does not matter loop.
     """
     if looped:
+        if _is_tree(y):
+            raise NotImplementedError("a looped step takes a state of one array")
         return _stages_looped(rhs, y, h, k0, args)
-    return _stages_unrolled(rhs, y, h, k0, args, reads)
+    return _stages_unrolled(rhs, y, h, k0, args)
 
 
-def rk_step(rhs, y, h, k0, args, looped=False, reads=None):
+def rk_step(rhs, y, h, k0, args, looped=False):
     """One Dopri8 step of size h from y (k0 = rhs(y)): (y1, error estimate, rhs(y1)).
 
-    `reads`: the components of y that `rhs` reads (all by default); the others are only
-    integrated, and their stage sums are skipped (`_stages_unrolled`; a looped step sums
-    them all)."""
-    ks = rk_stages(rhs, y, h, k0, args, looped, reads)
+    y may be one array or (unrolled only) a pytree of arrays, for which `rhs` returns the
+    same structure: each leaf is summed on its own (`_stages_unrolled`)."""
+    ks = rk_stages(rhs, y, h, k0, args, looped)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
-    y1 = y + h * _combine(_tableau().B, ks)
-    err = h * _combine(_tableau().B_ERR, ks)
+    y1 = jax.tree.map(lambda y_i, s_i: y_i + h * s_i, y, _combine_tree(_tableau().B, ks))
+    err = jax.tree.map(lambda s_i: h * s_i, _combine_tree(_tableau().B_ERR, ks))
     return y1, err, ks[-1]
 
 
@@ -153,26 +119,32 @@ class Interpolant(eqx.Module):
     About h^6 accurate (rtol 1e-10 steps: ~1e-7), against h^9 for the step map, so it
     only finds the event time to start Newton. Its coefficients are formed once from the
     step's 14 stages; each evaluation is then a Horner sum (event location evaluates it
-    tens of times). `components`: the state components to keep (all by default).
+    tens of times). `components`: the state components to keep (all by default), or for a
+    state that is a pytree, a function that takes the part to keep (a pytree itself).
     """
 
-    y: Float[Array, " n"]
+    y: Any  # an array of n, or a pytree of them
     h: Float[Array, ""]
-    coefficients: list[Float[Array, " n"]]  # highest power first, as `jnp.polyval`
+    coefficients: list  # highest power first, as `jnp.polyval`; each shaped as y
 
     def __init__(self, y, h, ks, components=None):
         stages = list(ks)  # a list of stages, or their stack
-        if components is not None:
+        if callable(components):
+            y, stages = components(y), [components(k) for k in stages]
+        elif components is not None:
             kept = jnp.asarray(components)
             y, stages = y[kept], [k[kept] for k in stages]
         self.y, self.h = y, h
-        self.coefficients = [_combine(column, stages) for column in _tableau().DENSE.T]
+        self.coefficients = [_combine_tree(column, stages) for column in _tableau().DENSE.T]
 
     def __call__(self, theta):
-        total = self.coefficients[0]
-        for c in self.coefficients[1:]:
-            total = total * theta + c
-        return self.y + self.h * theta * total
+        def horner(y, *coefficients):
+            total = coefficients[0]
+            for c in coefficients[1:]:
+                total = total * theta + c
+            return y + self.h * theta * total
+
+        return jax.tree.map(horner, self.y, *self.coefficients)
 
 
 # Up to this many components the error norm's sum is written out as additions (the states

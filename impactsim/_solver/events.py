@@ -53,21 +53,20 @@ def event_in_step(
     *,
     components=None,
     looped=False,
-    reads=None,
 ):
     """The event inside the step of size h from y that crossed it, exactly on its surface.
 
     `values(y)`: the event conditions; `g`, `g_end`: their values at the step's ends;
     `fired`: one flag per condition, the one that crossed at the end; `components`: the
-    state components the conditions read (the interpolant keeps only those); `reads`: those
-    that `rhs` reads (`dopri8.rk_step`). The step's stages are formed again (held
-    constant), the event located on their interpolant (`locate_in_step`), then one step to
-    it and Newton on the surface (`newton_to_event`).
+    state components the conditions read (the interpolant keeps only those; for a state
+    that is a pytree, a function that takes them, `dopri8.Interpolant`). The step's stages
+    are formed again (held constant), the event located on their interpolant
+    (`locate_in_step`), then one step to it and Newton on the surface (`newton_to_event`).
 
     Returns `(fraction, index, y_event)`: the event's fraction of the step, which condition
     fires, and the state there.
     """
-    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped, reads=reads))
+    ks = jax.lax.stop_gradient(rk_stages(rhs, y, h, k, args, looped=looped))
     interpolant = Interpolant(y, h, ks, components)
     theta, index = locate_in_step(values, interpolant, g, g_end, fired, directions, active)
 
@@ -82,14 +81,16 @@ def event_in_step(
     def newton_from_step(carry):
         rnd, theta, _, _ = carry
         theta = jax.lax.stop_gradient(theta)
-        y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped, reads=reads)
+        y_theta, _, k_theta = rk_step(rhs, y, theta * h, k, args, looped=looped)
 
         # the second derivative along the solution, f' f: one JVP of the field
         def curvature():
-            return h * h * jax.jvp(lambda z: rhs(z, args), (y_theta,), (k_theta,))[1]
+            second = jax.jvp(lambda z: rhs(z, args), (y_theta,), (k_theta,))[1]
+            return jax.tree.map(lambda d: h * h * d, second)
 
+        dy_dtheta = jax.tree.map(lambda k_i: h * k_i, k_theta)
         y_event, correction = newton_to_event(
-            lambda z: values(z)[index], y_theta, h * k_theta, theta, active, curvature
+            lambda z: values(z)[index], y_theta, dy_dtheta, theta, active, curvature
         )
         return rnd + 1, theta + correction, y_event, correction
 
@@ -169,15 +170,18 @@ def newton_to_event(value, y_theta, dy_dtheta, theta, active, curvature=None):
     usable = active & (dg_dtheta != 0) & jnp.isfinite(dg_dtheta)
     correction = -g_theta / jnp.where(usable, dg_dtheta, 1.0)
     correction = jnp.where(usable, jnp.clip(correction, -theta, 1.0 - theta), 0.0)
-    y_event = y_theta + correction * dy_dtheta
+    y_event = jax.tree.map(lambda y_i, d_i: y_i + correction * d_i, y_theta, dy_dtheta)
     if curvature is not None:
         # computed only where it matters: under `vmap`, a batch whose members all located
         # their events to <= _CURVED skips the JVP. The value only: the tangent stays the
         # linear move's, the implicit function theorem's to first order (the curvature in
         # it too put d eps / d alpha 1e-8 off)
         curved = usable & (jnp.abs(correction) > _CURVED)
-        second = if_any(curved, lambda _: curvature(), jnp.zeros_like(y_theta))
-        y_event = y_event + jax.lax.stop_gradient(0.5 * correction**2 * second)
+        zero = jax.tree.map(jnp.zeros_like, y_theta)
+        second = if_any(curved, lambda _: curvature(), zero)
+        y_event = jax.tree.map(
+            lambda y_i, s_i: y_i + jax.lax.stop_gradient(0.5 * correction**2 * s_i), y_event, second
+        )
     return y_event, correction
 
 
