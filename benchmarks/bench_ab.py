@@ -10,7 +10,9 @@ XLA options it gives its own programs (`impactsim.compiler_options()`, where it 
     python benchmarks/bench_ab.py /tmp/base . [--n 10000] [--rounds 7] [--program traced]
 
 `--program`: Params closed over (`forward`, the default), every float field an input
-(`traced`: a sweep over parameters, a fit), or with d v_out / d (eps, Vt, delta) (`jac3`).
+(`traced`: a sweep over parameters, a fit), or with d v_out / d (eps, Vt, delta) (`jac3`,
+the forward pass in the same program); that Jacobian alone, as a fit takes it
+(`jac3-alone`); or the Jacobian of v_out and three losses (`jac3-losses`).
 The compiled program's size (lines of optimized HLO) is a load-free figure beside the
 compile time, and so is one step's work: the instructions of the step loop (the largest
 while loop with none inside it: the machine's lockstep loop of Dopri8 steps), counted
@@ -46,18 +48,26 @@ elif program == "traced":  # every float field an input, as a sweep over paramet
     x = jax.tree.map(lambda a: jnp.full((n,), a), dyn)
     x = eqx.tree_at(lambda d: d.Vt, x, Vt)
     fn = lambda d, v: im.impact(eqx.combine(d, static), v)
-else:  # jac3: d v_out / d (eps, Vt, delta), what a fit's Jacobian takes
+else:  # d v_out (and, for jac3-losses, d losses) / d (eps, Vt, delta)
     def fn(vt, v):
-        def v_out(e, vt, d):
-            return im.impact(p.replace(eps=e, Vt=vt, delta=d), v).v_out
-        out = im.impact(p.replace(Vt=vt), v)
-        return out, jax.jacfwd(v_out, argnums=(0, 1, 2))(p.eps, vt, p.delta)
+        def outputs(e, vt, d):
+            r = im.impact(p.replace(eps=e, Vt=vt, delta=d), v)
+            if program == "jac3-losses":
+                return jnp.stack([r.v_out, r.loss_dry, r.loss_cap, r.loss_visc])
+            return r.v_out
+        jacobian = jax.jacfwd(outputs, argnums=(0, 1, 2))(p.eps, vt, p.delta)
+        if program == "jac3":  # with the forward pass, in one program
+            return im.impact(p.replace(Vt=vt), v), jacobian
+        return jacobian
     x = Vt
 f = jax.jit(jax.vmap(fn), compiler_options=options)
 t = time.perf_counter(); low = f.lower(x, v); lower = time.perf_counter() - t
 t = time.perf_counter(); run = low.compile(); compile = time.perf_counter() - t
 out = run(x, v)
-out = out[0] if program == "jac3" else out
+if program == "jac3":
+    out = out[0]
+elif program.startswith("jac3-"):  # v_out to compare, from the forward pass (not timed)
+    out = jax.jit(jax.vmap(lambda vt, vv: im.impact(p.replace(Vt=vt), vv)))(x, v)
 hlo = run.as_text()
 print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).tolist()[:50],
                       steps=float(np.mean(out.num_steps)), path=im.__file__,
@@ -120,10 +130,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument(
         "--program",
-        choices=("forward", "traced", "jac3"),
+        choices=("forward", "traced", "jac3", "jac3-alone", "jac3-losses"),
         default="forward",
         help="jit(vmap(impact)) with Params closed over (forward), with every float field "
-        "an input (traced), or with d v_out / d (eps, Vt, delta) (jac3)",
+        "an input (traced), or with d v_out / d (eps, Vt, delta) (jac3); that Jacobian "
+        "alone, as a fit takes it (jac3-alone), or of v_out and three losses (jac3-losses)",
     )
     args = parser.parse_args()
     workers = {}
