@@ -133,10 +133,11 @@ _field_written.defjvp(
 )
 
 # The field the machine steps. The written-out JVP made a Jacobian over eps, Vt and delta
-# 9-12 % faster and its compile shorter on jax 0.10 (either XLA CPU code generator), but
-# 6-8 % slower on jax 0.12, whose generator does better with JAX's own JVP of the field
-# (`benchmarks/README.md`): each jax gets the faster
-_field = _field_written if jax.__version_info__ < (0, 11) else _field_plain
+# 9-12 % faster and its compile shorter on jax 0.10 (either XLA CPU code generator). On jax
+# 0.12 it was 6-8 % slower while the state was one array; with the motion and the losses
+# apart (`_held`) it is faster there too: d v_out 0.94x, d losses 0.78x the time of JAX's
+# own JVP of the field (`benchmarks/README.md`)
+_field = _field_written
 
 
 def _full(y):

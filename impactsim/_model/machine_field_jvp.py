@@ -5,9 +5,10 @@ every step, and JAX's own JVP of the field cost each of them about as much as th
 itself (a division per tangent for every quotient, a product rule over every factor of the
 shared reciprocal). Here the field's partial derivatives are formed once per stage from its
 terms, and each tangent costs a few multiplications. On jax 0.10, d v_out / d (eps, Vt,
-delta) went from 5.3x to 4.8x the forward pass, its XLA compile 28.9 -> 20.5 s; on jax 0.12
-it was 6-8 % slower, so the machine uses it on jax < 0.11 only (`benchmarks/README.md`,
-`machine_field._field`). The identities behind it: the
+delta) went from 5.3x to 4.8x the forward pass, its XLA compile 28.9 -> 20.5 s. On jax 0.12
+it was 6-8 % slower while the machine's state was one array, and is 6-22 % faster since its
+motion and losses are apart (`benchmarks/README.md`, `machine_field._field`). The
+identities behind it: the
 capillary force is -F0 / willett and the lubrication force -6 pi eta Rs^2 v / film, however
 the field forms them; the quartic clock's dt / d sigma = c (4 + c) / (1 + c)^2 (c = sigma^3)
 has the derivative (4 - 2 c) / (1 + c)^3 in c.
