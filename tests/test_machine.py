@@ -6,6 +6,8 @@ and the whole impact to the phase-by-phase program (`backend="rk-phases"`), whic
 only the step and the event location with it.
 """
 
+import re
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -115,10 +117,10 @@ def test_field_jvp_equals_jax_jvp(number, clamp, capillary):
 @pytest.mark.parametrize("capillary", ["willett", "willett-full"])
 @pytest.mark.parametrize("number", range(4))
 def test_the_field_reads_only_its_declared_components(number, capillary):
-    """`machine_field.FIELD_READS` (the components whose stage sums the machine forms) is
-    what the field depends on: at random states of every phase, with either bridge law and
-    drag, its Jacobian (by JAX, through `_field_terms`) is exactly zero in every other
-    column, and each declared column is nonzero in some phase."""
+    """`machine_field.FIELD_READS` (the motion, which the machine holds apart from the
+    losses) is what the field depends on: at random states of every phase, with either
+    bridge law and drag, its Jacobian (by JAX, through `_field_terms`) is exactly zero in
+    every other column, and each declared column is nonzero in some phase."""
     drag = "stokes" if capillary == "willett" else "schiller-naumann"
     params = im.Params(h_film=20e-6, eta=0.05, capillary=capillary, drag=drag)
     coef = laws.Coefficients.from_params(params)
@@ -137,8 +139,10 @@ def test_the_field_reads_only_its_declared_components(number, capillary):
 
 def test_the_machine_holds_the_fields_motion_apart_from_its_losses():
     """The machine's state `(motion, losses)` is the field's 7 components split at
-    FIELD_READS (and back, exactly); `_machine_field` is the field over it, value and JVP
-    (tangents on the state and on every coefficient), at random states of every phase."""
+    FIELD_READS (and back, exactly); `_machine_field` (the written JVP, its tangent split
+    behind `_held`) is JAX's JVP of the plain field, split: tangents on the state and on
+    every coefficient, at random states of every phase, and the motion's Jacobian alone by
+    `jacfwd` (where the losses' tangent is never formed)."""
     y7 = jnp.arange(7.0)
     motion, losses = machine_field._split(y7)
     np.testing.assert_array_equal(motion, np.asarray(machine_field.FIELD_READS, float))
@@ -152,7 +156,7 @@ def test_the_machine_holds_the_fields_motion_apart_from_its_losses():
         for y in _states(rng, 3, number in (1, 2)):
             y = jnp.asarray(y)
             t_y = jnp.asarray(rng.normal(size=7))
-            t_floats = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape)), floats)
+            t_floats = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape)) * x, floats)
 
             def split_field(y, floats, switches=switches):
                 args = (switches, eqx.combine(floats, static))
@@ -160,19 +164,30 @@ def test_the_machine_holds_the_fields_motion_apart_from_its_losses():
 
             def field(y, floats, switches=switches):
                 args = (switches, eqx.combine(floats, static))
-                return machine_field._split(machine_field._field(y, args))
+                return machine_field._split(machine_field._field_plain(y, args))
 
             got = jax.jvp(split_field, (y, floats), (t_y, t_floats))
             expected = jax.jvp(field, (y, floats), (t_y, t_floats))
-            for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(got)):
-                np.testing.assert_array_equal(b, a)
+            got_motion = jax.jacfwd(lambda y, f=floats: split_field(y, f)[0])(y)
+            expected_motion = jax.jacfwd(lambda y, f=floats: field(y, f)[0])(y)
+            # as `test_field_jvp_equals_jax_jvp` holds them: to 1e-11 of each component and
+            # 1e-13 of the largest of the state's 7 (value and tangent alike)
+            for e, g in [(expected[0], got[0]), (expected[1], got[1])]:
+                scale = max(float(jnp.max(jnp.abs(part))) for part in e)
+                for e_part, g_part in zip(e, g):
+                    allowed = 1e-11 * jnp.abs(e_part) + 1e-13 * scale
+                    np.testing.assert_array_less(jnp.abs(g_part - e_part), allowed + 1e-300)
+            scale = float(jnp.max(jnp.abs(expected_motion)))
+            allowed = 1e-11 * jnp.abs(expected_motion) + 1e-13 * scale
+            np.testing.assert_array_less(jnp.abs(got_motion - expected_motion), allowed + 1e-300)
 
 
 def test_a_jacobian_of_the_rebound_speed_carries_no_tangent_of_the_losses():
     """d v_out / d (eps, Vt, delta) over a batch of 3 compiles to loops that carry no
-    tangent of the losses (f64[3 members, 3 tangents, 4 losses]): nothing reads them, and
-    the machine holds them apart so that XLA can drop them. The program that JAX hands to
-    XLA still carries them (the check can fail)."""
+    tangent of the losses: the motion's (f64[3 members, 3 tangents, 3]) but neither the
+    losses' (f64[3, 3, 4]) nor a whole state's (f64[3, 3, 7], as before the state was
+    split). Nothing reads them, and the machine holds them apart so that XLA can drop them.
+    The program that JAX hands to XLA still carries them (the check can fail)."""
     params = im.Params()
 
     def jacobian(v):
@@ -186,7 +201,8 @@ def test_a_jacobian_of_the_rebound_speed_carries_no_tangent_of_the_losses():
     assert any("tensor<3x3x4xf64>" in line for line in handed)
     compiled = lowered.compile().as_text().splitlines()
     carried = [line.split(" while(")[0] for line in compiled if " while(" in line]
-    assert carried and not any("f64[3,3,4]" in line for line in carried)
+    assert any("f64[3,3,3]" in line for line in carried)
+    assert not any(re.search(r"f64\[3,3,[47]\]", line) for line in carried)
 
 
 def _draw(rng):

@@ -78,7 +78,8 @@ def _switches(phase, L, V, coef: Coefficients, clamp: bool) -> _Switches:
 
 # The state's components that the field reads: the gap, the speed and the clock's extra
 # (the losses, y[2:6], are quadratures that nothing in the field depends on). The machine
-# holds them apart as its motion (`_split`, `_machine_field`).
+# holds them apart as its motion: `_split` and `_full` cut at them with static slices, and
+# the tests hold the two to FIELD_READS.
 FIELD_READS = (0, 1, 6)
 
 
@@ -156,7 +157,8 @@ def _machine_field(y, args):
     and the losses / (ms V^2), each its own array. Why two: the field reads the motion
     only, and where nothing reads the losses (a Jacobian of the rebound speed), XLA drops
     their carry and their tangents from the step loop, which it cannot do for part of one
-    array (`dopri8._stages_unrolled`): d v_out / d (eps, Vt, delta) 1.8x faster."""
+    array (`dopri8._stages_unrolled`): d v_out / d (eps, Vt, delta) in 0.55-0.69x the time
+    (0.69x on jax 0.12)."""
     return _held(_field(_full(y), args))
 
 

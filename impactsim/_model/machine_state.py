@@ -36,7 +36,8 @@ class _Stepper(eqx.Module):
     phase: Array  # int32, IN_* or DONE
     # (motion, losses): (s/L, v/V, the clock's extra) and the losses / (ms V^2)
     y: tuple[Float[Array, " 3"], Float[Array, " 4"]]
-    k: tuple[Float[Array, " 3"], Float[Array, " 4"]]  # field at y (first-same-as-last)
+    # the field at y (first-same-as-last), within a round (`machine._round` forms it first)
+    k: tuple[Float[Array, " 3"], Float[Array, " 4"]]
     t: Scalar  # the clock variable since the phase began
     h: Scalar
     g: Float[Array, " 3"]  # the event conditions at y
