@@ -106,19 +106,14 @@ def test_the_error_norm_sum_written_out_is_the_mean():
             assert float(dopri8._mean_of(scalar)) == 2.5
 
 
+# A state of 4 components held as a pytree: (its leaves from the array, the leaves' keys in
+# the array's order, from which the array is put back)
 _GROUPINGS = {
-    "motion and quadratures": lambda y: (y[:2], y[2:]),
-    "a dict of three": lambda y: {"x": y[:1], "v": y[1:2], "q": y[2:]},
-    "quadratures first": lambda y: [y[2:], y[:2]],
-    "one leaf": lambda y: (y,),
+    "motion and quadratures": (lambda y: (y[:2], y[2:]), (0, 1)),
+    "a dict of three": (lambda y: {"x": y[:1], "v": y[1:2], "q": y[2:]}, ("x", "v", "q")),
+    "quadratures first": (lambda y: [y[2:], y[:2]], (1, 0)),
+    "one leaf": (lambda y: (y,), (0,)),
 }
-
-
-def _as_array(tree, grouping):
-    """The inverse of a `_GROUPINGS` entry: the state's 4 components from its leaves."""
-    order = {"motion and quadratures": (0, 1), "a dict of three": ("x", "v", "q")}
-    order.update({"quadratures first": (1, 0), "one leaf": (0,)})
-    return jnp.concatenate([tree[key] for key in order[grouping]], axis=-1)
 
 
 @pytest.mark.parametrize("grouping", sorted(_GROUPINGS))
@@ -128,10 +123,10 @@ def test_a_step_of_a_pytree_state_is_the_step_of_its_array(grouping):
     last stage, leaf by leaf, alone and under `vmap`, to the rounding of a 14-term sum; and
     so are their derivatives by `jacfwd` in y and h. Groupings: two leaves, a dict of
     three, the quadratures first, a single leaf in a tuple."""
-    omega, split = 1.3, _GROUPINGS[grouping]
+    omega, (split, order) = 1.3, _GROUPINGS[grouping]
 
     def tree_field(tree, omega):
-        return split(_oscillator(_as_array(tree, grouping), omega))
+        return split(_oscillator(jnp.concatenate([tree[key] for key in order], axis=-1), omega))
 
     rng = np.random.default_rng(len(grouping))
     ys = jnp.asarray(rng.uniform(-1.0, 1.0, (6, 4)))

@@ -170,16 +170,16 @@ def test_the_machine_holds_the_fields_motion_apart_from_its_losses():
             expected = jax.jvp(field, (y, floats), (t_y, t_floats))
             got_motion = jax.jacfwd(lambda y, f=floats: split_field(y, f)[0])(y)
             expected_motion = jax.jacfwd(lambda y, f=floats: field(y, f)[0])(y)
-            # as `test_field_jvp_equals_jax_jvp` holds them: to 1e-11 of each component and
-            # 1e-13 of the largest of the state's 7 (value and tangent alike)
-            for e, g in [(expected[0], got[0]), (expected[1], got[1])]:
-                scale = max(float(jnp.max(jnp.abs(part))) for part in e)
-                for e_part, g_part in zip(e, g):
-                    allowed = 1e-11 * jnp.abs(e_part) + 1e-13 * scale
-                    np.testing.assert_array_less(jnp.abs(g_part - e_part), allowed + 1e-300)
-            scale = float(jnp.max(jnp.abs(expected_motion)))
-            allowed = 1e-11 * jnp.abs(expected_motion) + 1e-13 * scale
-            np.testing.assert_array_less(jnp.abs(got_motion - expected_motion), allowed + 1e-300)
+            for e, g in [*zip(expected, got), ([expected_motion], [got_motion])]:
+                _assert_parts_close(g, e)
+
+
+def _assert_parts_close(got, expected):
+    """As `test_field_jvp_equals_jax_jvp` holds a field's values: each part's components to
+    1e-11 of themselves and 1e-13 of the largest over all the parts (the state's 7)."""
+    scale = max(float(jnp.max(jnp.abs(part))) for part in expected)
+    for e, g in zip(expected, got):
+        np.testing.assert_array_less(jnp.abs(g - e), 1e-11 * jnp.abs(e) + 1e-13 * scale + 1e-300)
 
 
 def test_a_jacobian_of_the_rebound_speed_carries_no_tangent_of_the_losses():

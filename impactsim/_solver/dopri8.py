@@ -54,6 +54,11 @@ def _combine_tree(coefficients, ks):
     return jax.tree.map(lambda *leaves: _combine(coefficients, leaves), *ks)
 
 
+def _advance(y, h, coefficients, ks):
+    """y + h * (the stages combined by `coefficients`), leaf by leaf."""
+    return jax.tree.map(lambda y_i, s_i: y_i + h * s_i, y, _combine_tree(coefficients, ks))
+
+
 def _is_tree(y) -> bool:
     """Whether a state is a pytree of several arrays (not one array)."""
     return not jax.tree_util.treedef_is_leaf(jax.tree.structure(y))
@@ -68,8 +73,7 @@ def _stages_unrolled(rhs, y, h, k0, args):
     # it holds its value apart itself: `machine_field._held`.)
     ks = [k0]
     for a_row in _tableau().A:
-        stage = jax.tree.map(lambda y_i, s_i: y_i + h * s_i, y, _combine_tree(a_row, ks))
-        ks.append(rhs(stage, args))
+        ks.append(rhs(_advance(y, h, a_row, ks), args))
     return ks
 
 
@@ -108,9 +112,8 @@ def rk_step(rhs, y, h, k0, args, looped=False):
     same structure: each leaf is summed on its own (`_stages_unrolled`)."""
     ks = rk_stages(rhs, y, h, k0, args, looped)
     # elementwise sums, not a matrix product: under vmap a small dot is several times slower
-    y1 = jax.tree.map(lambda y_i, s_i: y_i + h * s_i, y, _combine_tree(_tableau().B, ks))
     err = jax.tree.map(lambda s_i: h * s_i, _combine_tree(_tableau().B_ERR, ks))
-    return y1, err, ks[-1]
+    return _advance(y, h, _tableau().B, ks), err, ks[-1]
 
 
 class Interpolant(eqx.Module):
