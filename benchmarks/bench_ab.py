@@ -12,11 +12,13 @@ XLA options it gives its own programs (`impactsim.compiler_options()`, where it 
 `--program`: Params closed over (`forward`, the default), every float field an input
 (`traced`: a sweep over parameters, a fit), or with d v_out / d (eps, Vt, delta) (`jac3`,
 the forward pass in the same program); that Jacobian alone, as a fit takes it
-(`jac3-alone`); or the Jacobian of v_out and three losses (`jac3-losses`).
-The compiled program's size (lines of optimized HLO) is a load-free figure beside the
-compile time, and so is one step's work: the instructions of the step loop (the largest
-while loop with none inside it: the machine's lockstep loop of Dopri8 steps), counted
-inside the fusions it runs, each of which is a pass over the batch.
+(`jac3-alone`); or the Jacobian of v_out and three losses (`jac3-losses`). The two versions'
+v_out over the first 50 impacts are compared, and for these programs their Jacobians (the
+largest difference relative to an entry). The compiled program's size (lines of optimized
+HLO) is a load-free figure beside the compile time, and so is one step's work: the
+instructions of the step loop (the largest while loop with none inside it: the machine's
+lockstep loop of Dopri8 steps), counted inside the fusions it runs, each of which is a pass
+over the batch.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ import re
 import statistics
 import subprocess
 import sys
+
+import numpy as np
 
 WORKER = r"""
 import json, sys, time
@@ -64,12 +68,17 @@ f = jax.jit(jax.vmap(fn), compiler_options=options)
 t = time.perf_counter(); low = f.lower(x, v); lower = time.perf_counter() - t
 t = time.perf_counter(); run = low.compile(); compile = time.perf_counter() - t
 out = run(x, v)
+jac = []  # a Jacobian program's first 50 members' Jacobians, flattened, to compare
 if program == "jac3":
-    out = out[0]
+    out, jac = out[0], out[1]
 elif program.startswith("jac3-"):  # v_out to compare, from the forward pass (not timed)
+    jac = out
     out = jax.jit(jax.vmap(lambda vt, vv: im.impact(p.replace(Vt=vt), vv)))(x, v)
+if program.startswith("jac3"):
+    jac = np.stack([np.asarray(d)[:50] for d in jax.tree.leaves(jac)], axis=-1).ravel().tolist()
 hlo = run.as_text()
 print(json.dumps(dict(lower=lower, compile=compile, v_out=np.asarray(out.v_out).tolist()[:50],
+                      jac=jac,
                       steps=float(np.mean(out.num_steps)), path=im.__file__,
                       lines=hlo.count("\n"), hlo=hlo)), flush=True)
 for line in sys.stdin:
@@ -157,6 +166,7 @@ def main() -> None:
     ratios = [b / a for a, b in zip(rounds["A"], rounds["B"])]
     cpu_ratios = [b / a for a, b in zip(cpu["A"], cpu["B"])]
     diff = max(abs(x - y) for x, y in zip(info["A"]["v_out"], info["B"]["v_out"]))
+    jac_a, jac_b = (np.asarray(info[name]["jac"]) for name in ("A", "B"))
     for name in ("A", "B"):
         i = info[name]
         print(
@@ -172,6 +182,10 @@ def main() -> None:
         f"(range {min(ratios):.3f}-{max(ratios):.3f}, {args.rounds} alternating rounds); "
         f"max |v_out difference| over the first 50: {diff:.1e} m/s"
     )
+    if jac_a.size:  # relative to each Jacobian entry, where it is not ~0 beside the largest
+        big = np.abs(jac_a) > 1e-12 * np.abs(jac_a).max()
+        worst = np.max(np.abs(jac_b - jac_a)[big] / np.abs(jac_a)[big])
+        print(f"max relative Jacobian difference over the first 50: {worst:.1e}")
     # the least disturbed round of each side, and CPU time (which a waiting thread does not
     # accrue): the figures that the machine's load moves least
     print(
